@@ -1,0 +1,1 @@
+"""Velocity and position controller nodes for the PMS servo, and controller design."""

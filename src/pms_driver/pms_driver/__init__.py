@@ -1,0 +1,1 @@
+"""Driver node for the PMS DC servo: simulated, serial and Comedi backends."""
