@@ -17,7 +17,7 @@ setup(
     zip_safe=True,
     maintainer='PMS servo toolkit maintainers',
     maintainer_email='pms-toolkit@example.org',
-    description='Model and time-stepping simulator of the Feedback 33-927 PMS DC servo (ROS-free).',
+    description='Model and simulator of the Feedback 33-927 PMS DC servo (ROS-free).',
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
