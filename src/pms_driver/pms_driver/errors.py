@@ -1,0 +1,15 @@
+"""Exceptions of pms_driver."""
+
+__all__ = ['DriverError', 'BackendError', 'BackendUnavailable']
+
+
+class DriverError(Exception):
+    """Base class of every pms_driver error."""
+
+
+class BackendError(DriverError):
+    """The device failed (lost, timed out, bad data); the driver drives 0 V and reconnects."""
+
+
+class BackendUnavailable(DriverError):
+    """A backend cannot be used on this machine (missing library or device): say why."""
