@@ -1,0 +1,343 @@
+"""Storage files of a bag: MCAP (plain, zstd-compressed, or truncated) and sqlite3.
+
+An MCAP file with a summary is read through :class:`mcap.reader.SeekingReader` (chunk
+indexes, log-time order). A file without a usable summary -- the writer was killed, or the
+file was cut -- is scanned record by record from the start with
+:class:`mcap.stream_reader.StreamReader` over a stream that refuses short reads, so the scan
+stops at the first incomplete record: every message of every complete chunk is kept, the
+incomplete tail is dropped. Those messages are held in memory and sorted by log time.
+
+sqlite3 bags are read with :class:`rosbags.rosbag2.Reader`; Jazzy's sqlite3 storage keeps
+only the receive time, which is returned as the publish time too.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import operator
+import struct
+import tempfile
+from collections.abc import Collection, Iterator
+from pathlib import Path
+from typing import BinaryIO, NamedTuple
+
+import zstandard
+from mcap.exceptions import McapError
+from mcap.reader import SeekingReader
+from mcap.records import Channel, Footer, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+from rosbags.interfaces import Connection
+from rosbags.rosbag2 import Reader as RosbagsReader
+
+from pms_ident.bag.mcap_file import MAGIC
+from pms_ident.bag.metadata import TopicInfo, qos_profile_dict, qos_profiles_from_bag
+from pms_ident.errors import BagError
+
+__all__ = ['BagMessage', 'Span', 'McapStorage', 'Sqlite3Storage', 'open_storage']
+
+# Errors a damaged MCAP file can raise inside the mcap library.
+_MCAP_ERRORS = (McapError, EOFError, struct.error, ValueError, OSError, zstandard.ZstdError)
+
+
+class BagMessage(NamedTuple):
+    """One serialized message of a bag."""
+
+    topic: str
+    data: bytes
+    log_time_ns: int
+    publish_time_ns: int
+
+
+@dataclasses.dataclass(frozen=True)
+class Span:
+    """Number of messages and first and last log time [ns since the epoch] of a storage."""
+
+    count: int = 0
+    start_ns: int = 0
+    end_ns: int = 0
+
+    def merge(self, other: Span) -> Span:
+        """Return the span of both (an empty span is neutral)."""
+        if not other.count:
+            return self
+        if not self.count:
+            return other
+        return Span(self.count + other.count, min(self.start_ns, other.start_ns),
+                    max(self.end_ns, other.end_ns))
+
+
+class McapStorage:
+    """One MCAP file, optionally zstd-compressed as a whole (``.mcap.zstd``).
+
+    Parameters
+    ----------
+    path : Path
+        The file.
+
+    Attributes
+    ----------
+    topics : dict of str to TopicInfo
+        Topics with message counts, definitions, QoS and hashes from the channel records.
+    span : Span
+        Message count and log-time range.
+    complete : bool
+        False if the file had no summary and was scanned (messages of incomplete chunks
+        are lost).
+    rosbag2_metadata : str
+        ``serialized_metadata`` of the last ``rosbag2`` metadata record ('' if none).
+
+    Raises
+    ------
+    BagError
+        The file is empty, not an MCAP file, or not zstd data.
+    """
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._stream = _open_mcap(path)
+        self._reader = SeekingReader(self._stream)
+        summary = _summary(self._stream, self._reader)
+        self._messages: list[BagMessage] | None = None
+        if summary is None:
+            scan = _scan(self._stream)
+            self._messages = scan.messages
+            self.complete = scan.complete
+            self.rosbag2_metadata = scan.rosbag2_metadata
+            channels, schemas, counts = scan.channels, scan.schemas, scan.counts
+            self.span = _span_of(scan.messages)
+        else:
+            channels, schemas = summary.channels, summary.schemas
+            stats = summary.statistics
+            counts = stats.channel_message_counts
+            self.complete = True
+            self.rosbag2_metadata = self._read_rosbag2_metadata()
+            self.span = Span(stats.message_count, stats.message_start_time,
+                             stats.message_end_time)
+        self.topics = {
+            channel.topic: _topic_info(channel, schemas.get(channel.schema_id),
+                                       counts.get(channel.id, 0))
+            for channel in channels.values()
+        }
+
+    def messages(self, topics: Collection[str] | None) -> Iterator[BagMessage]:
+        """Yield the messages of the selected topics (all if None) in log-time order."""
+        if self._messages is not None:
+            return (m for m in self._messages if topics is None or m.topic in topics)
+        return (
+            BagMessage(channel.topic, message.data, message.log_time, message.publish_time)
+            for _, channel, message in self._reader.iter_messages(
+                topics=None if topics is None else list(topics), log_time_order=True)
+        )
+
+    def close(self) -> None:
+        """Close the file."""
+        self._stream.close()
+
+    def _read_rosbag2_metadata(self) -> str:
+        records = [m for m in self._reader.iter_metadata() if m.name == 'rosbag2']
+        return records[-1].metadata.get('serialized_metadata', '') if records else ''
+
+
+class Sqlite3Storage:
+    """A sqlite3 bag (directory or ``.db3`` file), read with rosbags.
+
+    Parameters
+    ----------
+    path : Path
+        The bag directory (with metadata.yaml) or a ``.db3`` file.
+
+    Raises
+    ------
+    BagError
+        rosbags cannot open it; the message says why.
+    """
+
+    complete = True
+    rosbag2_metadata = ''
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        try:
+            self._reader = RosbagsReader(path)
+            self._reader.open()
+        except Exception as exc:  # rosbags raises many types for a broken bag
+            raise BagError(f'{path}: cannot read the sqlite3 bag: {_one_line(exc)}') from None
+        self._connections = {conn.topic: conn for conn in self._reader.connections}
+        self.topics = {
+            topic: _sqlite3_topic_info(conn) for topic, conn in self._connections.items()}
+        count = self._reader.message_count
+        self.span = Span(count, self._reader.start_time, self._reader.end_time - 1) \
+            if count else Span()
+
+    def messages(self, topics: Collection[str] | None) -> Iterator[BagMessage]:
+        """Yield the messages of the selected topics (all if None) in log-time order."""
+        selected = [conn for topic, conn in self._connections.items()
+                    if topics is None or topic in topics]
+        if not selected:
+            return iter(())
+        return (
+            BagMessage(conn.topic, bytes(data), stamp, stamp)
+            for conn, stamp, data in self._reader.messages(connections=selected)
+        )
+
+    def close(self) -> None:
+        """Close the database."""
+        self._reader.close()
+
+
+def open_storage(path: Path, storage_identifier: str) -> McapStorage | Sqlite3Storage:
+    """Open one storage of a bag.
+
+    Parameters
+    ----------
+    path : Path
+        An MCAP file, or for sqlite3 the bag directory or ``.db3`` file.
+    storage_identifier : str
+        ``mcap`` or ``sqlite3``.
+
+    Returns
+    -------
+    McapStorage or Sqlite3Storage
+        The open storage.
+
+    Raises
+    ------
+    BagError
+        Unknown storage identifier, or the storage cannot be read.
+    """
+    if storage_identifier == 'mcap':
+        return McapStorage(path)
+    if storage_identifier == 'sqlite3':
+        return Sqlite3Storage(path)
+    raise BagError(f'{path}: storage {storage_identifier!r} is not supported (mcap, sqlite3)')
+
+
+@dataclasses.dataclass
+class _Scan:
+    schemas: dict[int, Schema] = dataclasses.field(default_factory=dict)
+    channels: dict[int, Channel] = dataclasses.field(default_factory=dict)
+    counts: dict[int, int] = dataclasses.field(default_factory=dict)
+    messages: list[BagMessage] = dataclasses.field(default_factory=list)
+    rosbag2_metadata: str = ''
+    complete: bool = False
+
+
+class _StrictStream:
+    """A binary stream whose ``read(n)`` raises EOFError instead of returning fewer bytes."""
+
+    def __init__(self, stream: BinaryIO) -> None:
+        self._stream = stream
+
+    def read(self, size: int) -> bytes:
+        data = self._stream.read(size)
+        if len(data) < size:
+            raise EOFError('truncated record')
+        return data
+
+
+def _open_mcap(path: Path) -> BinaryIO:
+    try:
+        stream = _decompressed(path) if path.suffix == '.zstd' else open(path, 'rb')
+    except OSError as exc:
+        raise BagError(f'{path}: cannot open: {exc.strerror}') from None
+    head = stream.read(len(MAGIC))
+    stream.seek(0)
+    if head == MAGIC:
+        return stream
+    stream.close()
+    if not head:
+        raise BagError(f'{path}: empty file, not an MCAP file')
+    raise BagError(f'{path}: not an MCAP file (no MCAP magic at the start)')
+
+
+def _decompressed(path: Path) -> BinaryIO:
+    target = tempfile.TemporaryFile()
+    try:
+        with open(path, 'rb') as source:
+            zstandard.ZstdDecompressor().copy_stream(source, target)
+    except zstandard.ZstdError as exc:
+        target.close()
+        raise BagError(f'{path}: not zstd-compressed data: {exc}') from None
+    target.seek(0)
+    return target
+
+
+def _summary(stream: BinaryIO, reader: SeekingReader):
+    """Return the file's summary if it has one with statistics, else None."""
+    stream.seek(-len(MAGIC), io.SEEK_END)
+    if stream.read(len(MAGIC)) != MAGIC:
+        return None
+    try:
+        summary = reader.get_summary()
+    except _MCAP_ERRORS:
+        return None
+    return summary if summary is not None and summary.statistics is not None else None
+
+
+def _scan(stream: BinaryIO) -> _Scan:
+    stream.seek(0, io.SEEK_END)
+    size = stream.tell()
+    stream.seek(0)
+    scan = _Scan()
+    records = StreamReader(_StrictStream(stream), record_size_limit=size).records
+    try:
+        for record in records:
+            _collect(scan, record)
+    except _MCAP_ERRORS:
+        pass
+    scan.messages.sort(key=operator.attrgetter('log_time_ns'))
+    return scan
+
+
+def _collect(scan: _Scan, record: object) -> None:
+    if isinstance(record, Message):
+        channel = scan.channels.get(record.channel_id)
+        if channel is None:
+            return
+        scan.counts[channel.id] = scan.counts.get(channel.id, 0) + 1
+        scan.messages.append(
+            BagMessage(channel.topic, record.data, record.log_time, record.publish_time))
+    elif isinstance(record, Schema):
+        scan.schemas[record.id] = record
+    elif isinstance(record, Channel):
+        scan.channels[record.id] = record
+    elif isinstance(record, Metadata) and record.name == 'rosbag2':
+        scan.rosbag2_metadata = record.metadata.get('serialized_metadata', '')
+    elif isinstance(record, Footer):
+        scan.complete = True
+
+
+def _span_of(messages: list[BagMessage]) -> Span:
+    if not messages:
+        return Span()
+    return Span(len(messages), messages[0].log_time_ns, messages[-1].log_time_ns)
+
+
+def _topic_info(channel: Channel, schema: Schema | None, count: int) -> TopicInfo:
+    return TopicInfo(
+        name=channel.topic,
+        type=schema.name if schema is not None else '',
+        message_count=count,
+        serialization_format=channel.message_encoding,
+        offered_qos_profiles=qos_profiles_from_bag(
+            channel.metadata.get('offered_qos_profiles', '')),
+        type_hash=channel.metadata.get('topic_type_hash', ''),
+        definition=schema.data.decode(errors='replace') if schema is not None else '',
+    )
+
+
+def _sqlite3_topic_info(conn: Connection) -> TopicInfo:
+    return TopicInfo(
+        name=conn.topic,
+        type=conn.msgtype,
+        message_count=conn.msgcount,
+        serialization_format=conn.ext.serialization_format,
+        offered_qos_profiles=tuple(qos_profile_dict(q) for q in conn.ext.offered_qos_profiles),
+        type_hash=conn.digest,
+        definition=conn.msgdef.data,
+    )
+
+
+def _one_line(exc: BaseException) -> str:
+    return ' '.join(str(exc).split()) or type(exc).__name__
