@@ -1,0 +1,242 @@
+"""Decode all sensor_msgs/msg/JointState messages of a topic into numpy arrays, fast.
+
+The PMS driver publishes one joint (``pms_motor``) with one-element position, velocity
+and effort arrays and a constant ``frame_id``, so every message of a recording has the same
+CDR byte layout; only the stamp and the three doubles change. The decoder walks the layout
+of the first message, checks that every message has the same length and the same bytes in
+all structural places (encapsulation, strings, sequence lengths), and then reads the whole
+topic at once with a numpy structured dtype over the concatenated payloads. If any message
+differs it decodes message by message with rosbags instead (same result, slower).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import struct
+from collections.abc import Sequence
+
+import numpy as np
+
+from pms_ident.bag.decode import decode
+from pms_ident.bag.reader import BagMessage, BagReader
+from pms_ident.errors import BagError
+
+__all__ = ['JOINT_STATE_TYPE', 'JointStates', 'decode_joint_states', 'read_joint_states']
+
+JOINT_STATE_TYPE = 'sensor_msgs/msg/JointState'
+_CDR_LE = b'\x00\x01'
+_ARRAYS = ('position', 'velocity', 'effort')
+_U32 = struct.Struct('<I')
+
+
+@dataclasses.dataclass(frozen=True)
+class JointStates:
+    """The first joint of every JointState message of a topic, one element per message.
+
+    Parameters
+    ----------
+    stamp_ns : numpy.ndarray of int64
+        ``header.stamp``, the sample instant [ns].
+    log_time_ns : numpy.ndarray of int64
+        Receive time recorded in the bag [ns since the epoch].
+    position : numpy.ndarray of float64
+        Joint position [rad] (NaN where the message has none).
+    velocity : numpy.ndarray of float64
+        Joint velocity [rad/s] (NaN where the message has none).
+    effort : numpy.ndarray of float64
+        Joint effort; the PMS driver puts the applied voltage u there [V].
+    joint : str
+        Name of the first joint of the first message ('' without messages).
+    """
+
+    stamp_ns: np.ndarray
+    log_time_ns: np.ndarray
+    position: np.ndarray
+    velocity: np.ndarray
+    effort: np.ndarray
+    joint: str = ''
+
+    @property
+    def stamp(self) -> np.ndarray:
+        """``header.stamp`` [s] (float64: sub-microsecond resolution for epoch times)."""
+        return self.stamp_ns * 1e-9
+
+    def __len__(self) -> int:
+        """Return the number of messages."""
+        return len(self.stamp_ns)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Layout:
+    """Where the fields of a JointState payload are, and which bytes must match."""
+
+    size: int
+    dtype: np.dtype
+    structural: np.ndarray
+    joint: str
+
+
+def read_joint_states(bag: BagReader | str | os.PathLike, *,
+                      topic: str = '/joint_states') -> JointStates:
+    """Read and decode all JointState messages of a topic of a bag.
+
+    Parameters
+    ----------
+    bag : BagReader or path
+        An open reader, or the bag to open.
+    topic : str
+        The JointState topic.
+
+    Returns
+    -------
+    JointStates
+        Arrays in log-time order.
+
+    Raises
+    ------
+    BagError
+        The bag cannot be read, or the topic is missing or not a JointState topic.
+    """
+    if not isinstance(bag, BagReader):
+        with BagReader(bag) as reader:
+            return read_joint_states(reader, topic=topic)
+    info = bag.topics.get(topic)
+    if info is None or info.type != JOINT_STATE_TYPE:
+        found = info.type if info else 'missing'
+        raise BagError(f'{bag.info.path}: topic {topic} is not a {JOINT_STATE_TYPE} ({found})')
+    return decode_joint_states(list(bag.messages(topics=[topic])))
+
+
+def decode_joint_states(messages: Sequence[BagMessage]) -> JointStates:
+    """Decode JointState messages into arrays, vectorised when all share one layout.
+
+    Parameters
+    ----------
+    messages : sequence of BagMessage
+        Messages of one JointState topic, e.g. from ``BagReader.messages(topics=[...])``.
+
+    Returns
+    -------
+    JointStates
+        One element per message, in the given order.
+
+    Raises
+    ------
+    BagError
+        A message is not a decodable JointState.
+
+    Examples
+    --------
+    >>> states = decode_joint_states(list(bag.messages(topics=['/joint_states'])))
+    ... # doctest: +SKIP
+    >>> states.velocity.mean()                                      # doctest: +SKIP
+    """
+    log_time_ns = np.fromiter((m.log_time_ns for m in messages), np.int64, len(messages))
+    payloads = [m.data for m in messages]
+    layout = _layout(payloads[0]) if payloads else None
+    if layout is not None and all(len(payload) == layout.size for payload in payloads):
+        buffer = b''.join(payloads)
+        if _same_structure(buffer, layout):
+            return _vectorised(buffer, layout, log_time_ns)
+    return _decode_each(payloads, log_time_ns)
+
+
+def _same_structure(buffer: bytes, layout: _Layout) -> bool:
+    rows = np.frombuffer(buffer, dtype=np.uint8).reshape(-1, layout.size)
+    structure = rows[:, layout.structural]
+    return bool((structure == structure[0]).all())
+
+
+def _vectorised(buffer: bytes, layout: _Layout, log_time_ns: np.ndarray) -> JointStates:
+    fields = np.frombuffer(buffer, dtype=layout.dtype)
+    return JointStates(
+        stamp_ns=fields['sec'].astype(np.int64) * 1_000_000_000 + fields['nanosec'],
+        log_time_ns=log_time_ns,
+        **{name: _column(fields, name) for name in _ARRAYS},
+        joint=layout.joint)
+
+
+def _column(fields: np.ndarray, name: str) -> np.ndarray:
+    if name in fields.dtype.names:
+        return fields[name].astype(np.float64)
+    return np.full(len(fields), np.nan)
+
+
+def _layout(payload: bytes) -> _Layout | None:
+    """Walk one little-endian JointState payload; None if it is not one."""
+    if payload[:2] != _CDR_LE:
+        return None
+    walker = _Walker(payload)
+    try:
+        walker.string()
+        names = [walker.string() for _ in range(walker.count())]
+        offsets = {name: walker.doubles() for name in _ARRAYS}
+    except (struct.error, IndexError, UnicodeDecodeError):
+        return None
+    if not 0 <= len(payload) - walker.end < 4:
+        return None
+    fields = {'sec': ('<i4', 4), 'nanosec': ('<u4', 8)}
+    fields.update({name: ('<f8', offset) for name, offset in offsets.items() if offset})
+    dtype = np.dtype({
+        'names': list(fields), 'formats': [f for f, _ in fields.values()],
+        'offsets': [o for _, o in fields.values()], 'itemsize': len(payload)})
+    return _Layout(len(payload), dtype, walker.structural, names[0] if names else '')
+
+
+class _Walker:
+    """Reads a CDR payload, remembering which bytes are structure (not stamp, value, pad)."""
+
+    def __init__(self, payload: bytes) -> None:
+        self._payload = payload
+        self.structural = np.zeros(len(payload), dtype=bool)
+        self.structural[:2] = True
+        self.end = 12
+
+    def count(self) -> int:
+        self._align(4)
+        (value,) = _U32.unpack_from(self._payload, self.end)
+        self.structural[self.end:self.end + 4] = True
+        self.end += 4
+        return value
+
+    def string(self) -> str:
+        size = self.count()
+        if size < 1 or len(self._payload) < self.end + size:
+            raise IndexError('string beyond the payload')
+        text = self._payload[self.end:self.end + size - 1].decode()
+        self.structural[self.end:self.end + size] = True
+        self.end += size
+        return text
+
+    def doubles(self) -> int:
+        """Skip a float64 sequence; return the offset of its first element (0 if empty)."""
+        size = self.count()
+        if not size:
+            return 0
+        self._align(8)
+        offset = self.end
+        self.end += 8 * size
+        if len(self._payload) < self.end:
+            raise IndexError('sequence beyond the payload')
+        return offset
+
+    def _align(self, size: int) -> None:
+        # CDR aligns relative to the end of the 4-byte encapsulation header.
+        self.end += -(self.end - 4) % size
+
+
+def _decode_each(payloads: list[bytes], log_time_ns: np.ndarray) -> JointStates:
+    messages = [decode(JOINT_STATE_TYPE, payload) for payload in payloads]
+    return JointStates(
+        stamp_ns=np.array(
+            [m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec for m in messages],
+            dtype=np.int64),
+        log_time_ns=log_time_ns,
+        **{name: np.array([_first(getattr(m, name)) for m in messages], dtype=np.float64)
+           for name in _ARRAYS},
+        joint=messages[0].name[0] if messages and messages[0].name else '')
+
+
+def _first(values: np.ndarray) -> float:
+    return float(values[0]) if len(values) else np.nan
