@@ -26,6 +26,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from pathlib import Path
+import textwrap
 from typing import Any, Callable, Optional, Sequence
 
 import control
@@ -39,12 +40,11 @@ from pms_controllers.pid import Pid, PidGains
 from pms_sim.first_order import FirstOrderModel, RPM_PER_RAD_PER_S
 
 __all__ = [
-    'LOOPS', 'PARAMETER_NAMES', 'StepMetrics', 'LoopResponse', 'FirstOrderPlant',
-    'PCase', 'VelocityPDesign', 'VelocityPiDesign', 'PositionDesign', 'Design',
-    'overshoot_damping', 'closed_loop', 'step_metrics',
-    'simulate_linear', 'simulate_discrete', 'design_velocity_p', 'design_velocity_pi',
-    'design_position', 'design_controllers', 'parameter_file', 'metrics_table',
-    'write_figures', 'write_design',
+    'LOOPS', 'PARAMETER_NAMES', 'StepMetrics', 'LoopResponse', 'FirstOrderPlant', 'PCase',
+    'VelocityPDesign', 'VelocityPiDesign', 'PositionDesign', 'Design', 'overshoot_damping',
+    'closed_loop', 'step_metrics', 'simulate_linear', 'simulate_discrete', 'design_velocity_p',
+    'design_velocity_pi', 'design_position', 'design_controllers', 'parameter_file',
+    'parameter_text', 'metrics_table', 'write_figures', 'write_design',
 ]
 
 #: The two loops: 'velocity' (y = tachometer speed [rad/s]) and 'position' (y = encoder
@@ -889,6 +889,38 @@ def parameter_file(*, gains: PidGains) -> dict[str, Any]:
     return {'/**': {'ros__parameters': values}}
 
 
+#: Units of the parameters in each loop, for the comments of the parameter files.
+_UNITS = {
+    'velocity': {'p': 'V per rad/s', 'i': 'V per rad', 'd': 'V per rad/s^2'},
+    'position': {'p': 'V per rad', 'i': 'V per rad s', 'd': 'V per rad/s (tachometer)'},
+}
+_COMMON_UNITS = {'setpoint_weight': 'b, 0..1', 'u_clamp_min': 'V', 'u_clamp_max': 'V',
+                 'antiwindup_strategy': 'back_calculation | conditional_integration | none',
+                 'tracking_time_constant': 's, 0 = sqrt(d/i), else p/i'}
+
+
+def parameter_text(*, gains: PidGains, loop: str, comment: str) -> str:
+    """Return a ROS 2 parameter file for ``gains`` with a unit comment on every parameter.
+
+    Parameters
+    ----------
+    gains : PidGains
+        The gains (validated).
+    loop : {'velocity', 'position'}
+        Chooses the units in the comments.
+    comment : str
+        First-line comment (what the gains are, where they come from).
+    """
+    if loop not in LOOPS:
+        raise DesignError(f"loop must be 'velocity' or 'position', got {loop!r}")
+    units = {**_UNITS[loop], **_COMMON_UNITS}
+    lines = textwrap.wrap(comment, width=97, initial_indent='# ', subsequent_indent='# ')
+    for line in yaml.safe_dump(parameter_file(gains=gains), sort_keys=False).splitlines():
+        name = line.strip().split(':')[0]
+        lines.append(f'{line}  # [{units[name]}]' if name in units else line)
+    return '\n'.join(lines) + '\n'
+
+
 def metrics_table(design: Design) -> str:
     """Return the step-metrics table (one row per loop and case) as text."""
     header = (f'{"loop / case":34s} {"p":>10s} {"i":>9s} {"d":>9s} {"b":>6s} {"OS %":>7s} '
@@ -1070,15 +1102,22 @@ def write_design(design: Design, *, output: str | Path) -> list[Path]:
     """
     directory = Path(output)
     directory.mkdir(parents=True, exist_ok=True)
+    model = design.model
+    pi, position = design.velocity_pi, design.position
+    origin = (f'designed by `ros2 run pms_controllers design` for k = {model.k:.5g} rad/s per '
+              f'V, tau = {model.tau:.5g} s')
+    files = (
+        ('velocity_controller', pi.gains, 'velocity',
+         f'velocity PI, closed-loop double pole at {-pi.natural_frequency:.4g} rad/s, '
+         f'setpoint weight cancelling the PI zero; {origin}'),
+        ('position_controller', position.tachometer_gains, 'position',
+         f'position P + tachometer feedback (d acts on the tachometer speed), '
+         f'{position.tachometer_overshoot:g} % overshoot at the rise time of P alone; '
+         f'{origin}'))
     written = []
-    for name, gains, what in (
-            ('velocity_controller', design.velocity_pi.gains, 'velocity PI'),
-            ('position_controller', design.position.tachometer_gains,
-             'position P + tachometer feedback (d on the tachometer speed)')):
+    for name, gains, loop, what in files:
         path = directory / f'{name}.yaml'
-        path.write_text(f'# {name}: {what}, designed by `ros2 run pms_controllers design` for '
-                        f'k = {design.model.k:.5g} rad/s per V, tau = {design.model.tau:.5g} s'
-                        '\n' + yaml.safe_dump(parameter_file(gains=gains), sort_keys=False))
+        path.write_text(parameter_text(gains=gains, loop=loop, comment=f'{name}: {what}'))
         written.append(path)
     path = directory / 'design.yaml'
     path.write_text(yaml.safe_dump(design.to_dict(), sort_keys=False))
