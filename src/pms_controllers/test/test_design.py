@@ -1,6 +1,7 @@
 """Tests of the controller design (handout Q11-Q17) on the ideal first-order model."""
 
 import math
+from pathlib import Path
 
 import control
 import numpy as np
@@ -9,14 +10,16 @@ import yaml
 
 from pms_controllers.design import (
     closed_loop, design_controllers, design_position, design_velocity_pi, FirstOrderPlant,
-    overshoot_damping, PARAMETER_NAMES, parameter_file, simulate_discrete, simulate_linear,
-    step_metrics, write_design)
+    overshoot_damping, PARAMETER_NAMES, parameter_file, parameter_text, simulate_discrete,
+    simulate_linear, step_metrics, write_design)
 from pms_controllers.errors import DesignError
 from pms_controllers.pid import PidGains
 from pms_sim.first_order import FirstOrderModel, RPM_PER_RAD_PER_S
 
 #: Ideal first-order model of the PMS (SPEC section 1): k [rad/s per V], tau [s].
 MODEL = FirstOrderModel(k=168.29, tau=0.01017)
+#: The package's default parameter files (installed to share/pms_controllers/config).
+CONFIG = Path(__file__).resolve().parents[1] / 'config'
 
 
 @pytest.fixture(scope='module')
@@ -217,6 +220,36 @@ def test_parameter_file_has_floats(design):
     assert tuple(values) == PARAMETER_NAMES
     for name, value in values.items():
         assert type(value) is (str if name == 'antiwindup_strategy' else float), name
+
+
+@pytest.mark.parametrize('value', [1e-5, 2.0, 1e20, math.inf],
+                         ids=['tiny', 'integral', 'huge', 'inf'])
+def test_parameter_text_keeps_doubles_doubles(value):
+    gains = PidGains(p=0.01, d=value if math.isfinite(value) else 0.0,
+                     u_clamp_max=value if not math.isfinite(value) else 2.5)
+    text = parameter_text(gains=gains, loop='position', comment='test ' * 40)
+    assert all(len(line) <= 99 for line in text.splitlines() if line.startswith('#'))
+    values = yaml.safe_load(text)['/**']['ros__parameters']
+    for name in PARAMETER_NAMES:
+        assert type(values[name]) is (str if name == 'antiwindup_strategy' else float), name
+    assert values['d'] == gains.d and values['u_clamp_max'] == gains.u_clamp_max
+
+
+@pytest.mark.parametrize('node, attribute', [
+    ('velocity_controller', 'velocity_pi.gains'),
+    ('position_controller', 'position.tachometer_gains'),
+], ids=['velocity', 'position'])
+def test_default_config_matches_the_ideal_model_design(design, node, attribute):
+    """config/*.yaml come from `design` on the ideal model; regenerate them if this fails."""
+    values = yaml.safe_load((CONFIG / f'{node}.yaml').read_text())['/**']['ros__parameters']
+    gains = design
+    for part in attribute.split('.'):
+        gains = getattr(gains, part)
+    expected = parameter_file(gains=gains)['/**']['ros__parameters']
+    assert values.keys() == expected.keys()
+    for name, value in expected.items():
+        assert values[name] == (value if isinstance(value, str)
+                                else pytest.approx(value, rel=1e-9)), name
 
 
 def test_design_dict_is_plain_yaml(design):
