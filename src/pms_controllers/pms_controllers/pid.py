@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 from typing import Optional
 
 from pms_controllers.errors import GainsError, InputError
@@ -135,7 +136,7 @@ class PidGains:
 
 def _number(gains: PidGains, name: str) -> float:
     value = getattr(gains, name)
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise GainsError(name, f'must be a number, got {type(value).__name__} {value!r}')
     return float(value)
 

@@ -305,3 +305,9 @@ def test_no_antiwindup_keeps_integrating_while_saturated():
     pid = Pid(dataclasses.replace(PI, antiwindup_strategy='none'))
     run(pid, 20, 1e3, 0.0)
     assert pid.state.i_term == pytest.approx(20 * PI.i * 1e3 * DT, rel=1e-12)
+
+
+@pytest.mark.parametrize('value', [np.float32(0.1), np.int64(2), 3],
+                         ids=['float32', 'int64', 'int'])
+def test_numeric_types_are_accepted(value):
+    PidGains(p=value, i=value).validate()
