@@ -1,10 +1,10 @@
-"""Message definitions and type hashes from the installed interface packages.
+r"""Message definitions and type hashes from the installed interface packages.
 
 rosbag2's MCAP plugin stores, as the ``ros2msg`` schema of a type, the type's .msg text
 followed by every dependency, depth first in sorted order, each once, as ::
 
-    \\n================================================================================\\n
-    MSG: std_msgs/Header\\n<text of Header.msg>
+    \n================================================================================\n
+    MSG: std_msgs/Header\n<text of Header.msg>
 
 (``rosbag2_storage_mcap`` ``message_definition_cache.cpp``). The .msg files and the
 ``<Type>.json`` files holding the type description hashes are in

@@ -123,6 +123,7 @@ class BagReader:
         try:
             for storage_path in layout.storages:
                 self._storages.append(open_storage(storage_path, layout.storage_identifier))
+            self._info = self._summarise(layout)
         except BagError:
             self.close()
             raise
@@ -132,7 +133,6 @@ class BagReader:
                     f'{storage.path}: not closed cleanly (no MCAP summary); recovered '
                     f'{storage.span.count} messages from its complete chunks',
                     BagRecoveryWarning, stacklevel=2)
-        self._info = self._summarise(layout)
 
     @property
     def info(self) -> BagInfo:

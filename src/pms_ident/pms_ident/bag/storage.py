@@ -25,7 +25,7 @@ from typing import BinaryIO, NamedTuple
 import zstandard
 from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
-from mcap.records import Channel, Footer, Message, Metadata, Schema
+from mcap.records import Channel, Footer, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from rosbags.interfaces import Connection
 from rosbags.rosbag2 import Reader as RosbagsReader
@@ -101,6 +101,9 @@ class McapStorage:
         self._messages: list[BagMessage] | None = None
         if summary is None:
             scan = _scan(self._stream)
+            if not scan.header:
+                self._stream.close()
+                raise BagError(f'{path}: truncated inside the MCAP header, nothing to read')
             self._messages = scan.messages
             self.complete = scan.complete
             self.rosbag2_metadata = scan.rosbag2_metadata
@@ -220,6 +223,7 @@ class _Scan:
     counts: dict[int, int] = dataclasses.field(default_factory=dict)
     messages: list[BagMessage] = dataclasses.field(default_factory=list)
     rosbag2_metadata: str = ''
+    header: bool = False
     complete: bool = False
 
 
@@ -304,6 +308,8 @@ def _collect(scan: _Scan, record: object) -> None:
         scan.channels[record.id] = record
     elif isinstance(record, Metadata) and record.name == 'rosbag2':
         scan.rosbag2_metadata = record.metadata.get('serialized_metadata', '')
+    elif isinstance(record, Header):
+        scan.header = True
     elif isinstance(record, Footer):
         scan.complete = True
 
