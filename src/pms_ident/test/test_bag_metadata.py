@@ -82,6 +82,11 @@ def test_bad_qos_profiles_are_refused_with_the_field_named(change, word):
         check_qos_profile({**make_qos_profile(), **change})
 
 
+def test_a_qos_object_instead_of_a_mapping_is_refused():
+    with pytest.raises(BagError, match='must be a mapping'):
+        check_qos_profile(object())
+
+
 def test_v8_integer_qos_strings_are_normalised_to_v9_names():
     v8 = ('- history: 3\n  depth: 0\n  reliability: 2\n  durability: 1\n'
           '  deadline: {sec: 0, nsec: 0}\n  lifespan: {sec: 0, nsec: 0}\n  liveliness: 1\n'

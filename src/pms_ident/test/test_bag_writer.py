@@ -234,11 +234,13 @@ def test_writer_errors_are_one_line_bag_errors(tmp_path, action, match):
         assert reader.info.message_count == 0
 
 
-def test_existing_path_closed_writer_and_bad_custom_data_are_refused(tmp_path):
+def test_existing_path_closed_writer_and_bad_options_are_refused(tmp_path):
     with pytest.raises(BagError, match='exists already'):
         BagWriter(tmp_path)
     with pytest.raises(BagError, match='str to str'):
         BagWriter(tmp_path / 'c', custom_data={'n': 1})
+    with pytest.raises(BagError, match='chunk_size'):
+        BagWriter(tmp_path / 'e', chunk_size=0)
     writer = BagWriter(tmp_path / 'd')
     writer.close()
     writer.close()

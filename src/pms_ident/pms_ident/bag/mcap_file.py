@@ -78,11 +78,6 @@ class McapFileWriter:
         self._put(MAGIC)
         self._put(_record_bytes(Header(profile=profile, library=library)))
 
-    @property
-    def size(self) -> int:
-        """Bytes written to the file so far, without the open chunk [bytes]."""
-        return self._offset
-
     def add_schema(self, *, name: str, encoding: str, data: bytes) -> int:
         """Register a schema; it is written before the first message that uses it.
 

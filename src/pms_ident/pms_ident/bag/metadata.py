@@ -272,6 +272,9 @@ def check_qos_profile(profile: Mapping[str, Any]) -> dict[str, Any]:
     BagError
         A key is missing or unknown, or a value is invalid; the message names it.
     """
+    if not isinstance(profile, Mapping):
+        raise BagError(f'a QoS profile must be a mapping (see make_qos_profile()), got '
+                       f'{type(profile).__name__}')
     if set(profile) != set(QOS_KEYS):
         raise BagError(
             f'QoS profile keys {sorted(profile)} differ from {list(QOS_KEYS)}; '

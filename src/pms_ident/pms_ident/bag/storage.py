@@ -170,8 +170,9 @@ class Sqlite3Storage:
         self.topics = {
             topic: _sqlite3_topic_info(conn) for topic, conn in self._connections.items()}
         count = self._reader.message_count
-        self.span = Span(count, self._reader.start_time, self._reader.end_time - 1) \
-            if count else Span()
+        # rosbags reports the end as one past the last message.
+        start, end = self._reader.start_time, self._reader.end_time - 1
+        self.span = Span(count, start, end) if count else Span()
 
     def messages(self, topics: Collection[str] | None) -> Iterator[BagMessage]:
         """Yield the messages of the selected topics (all if None) in log-time order."""

@@ -69,7 +69,8 @@ class BagWriter:
     Raises
     ------
     BagError
-        The directory exists or cannot be created, or custom_data is not str to str.
+        The directory exists or cannot be created, chunk_size is not positive, or
+        custom_data is not str to str.
 
     Examples
     --------
@@ -83,6 +84,8 @@ class BagWriter:
                  chunk_size: int = DEFAULT_CHUNK_SIZE,
                  prefixes: Sequence[Path] | None = None) -> None:
         self._path = Path(path)
+        if not (isinstance(chunk_size, int) and chunk_size > 0):
+            raise BagError(f'chunk_size must be a positive int [bytes], got {chunk_size!r}')
         self._custom_data = _checked_custom_data(custom_data or {})
         self._prefixes = prefixes
         self._file_name = f'{self._path.name}_0.mcap'
