@@ -30,7 +30,7 @@ _ARRAYS = ('position', 'velocity', 'effort')
 _U32 = struct.Struct('<I')
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, eq=False)
 class JointStates:
     """The first joint of every JointState message of a topic, one element per message.
 
@@ -48,6 +48,10 @@ class JointStates:
         Joint effort; the PMS driver puts the applied voltage u there [V].
     joint : str
         Name of the first joint of the first message ('' without messages).
+
+    Notes
+    -----
+    Instances compare by identity; compare the arrays with ``numpy.array_equal``.
     """
 
     stamp_ns: np.ndarray
@@ -67,7 +71,7 @@ class JointStates:
         return len(self.stamp_ns)
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, eq=False)
 class _Layout:
     """Where the fields of a JointState payload are, and which bytes must match."""
 

@@ -27,6 +27,7 @@ from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
 from mcap.records import Channel, Footer, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
+from mcap.summary import Summary
 from rosbags.interfaces import Connection
 from rosbags.rosbag2 import Reader as RosbagsReader
 
@@ -97,13 +98,29 @@ class McapStorage:
         self.path = path
         self._stream = _open_mcap(path)
         self._reader = SeekingReader(self._stream)
-        summary = _summary(self._stream, self._reader)
         self._messages: list[BagMessage] | None = None
+        try:
+            self._load()
+        except BagError:
+            self._stream.close()
+            raise
+
+    def messages(self, topics: Collection[str] | None) -> Iterator[BagMessage]:
+        """Yield the messages of the selected topics (all if None) in log-time order."""
+        if self._messages is not None:
+            return (m for m in self._messages if topics is None or m.topic in topics)
+        return self._indexed_messages(None if topics is None else list(topics))
+
+    def close(self) -> None:
+        """Close the file."""
+        self._stream.close()
+
+    def _load(self) -> None:
+        summary = _summary(self._stream, self._reader)
         if summary is None:
             scan = _scan(self._stream)
             if not scan.header:
-                self._stream.close()
-                raise BagError(f'{path}: truncated inside the MCAP header, nothing to read')
+                raise BagError(f'{self.path}: truncated inside the MCAP header, nothing to read')
             self._messages = scan.messages
             self.complete = scan.complete
             self.rosbag2_metadata = scan.rosbag2_metadata
@@ -123,22 +140,20 @@ class McapStorage:
             for channel in channels.values()
         }
 
-    def messages(self, topics: Collection[str] | None) -> Iterator[BagMessage]:
-        """Yield the messages of the selected topics (all if None) in log-time order."""
-        if self._messages is not None:
-            return (m for m in self._messages if topics is None or m.topic in topics)
-        return (
-            BagMessage(channel.topic, message.data, message.log_time, message.publish_time)
+    def _indexed_messages(self, topics: list[str] | None) -> Iterator[BagMessage]:
+        try:
             for _, channel, message in self._reader.iter_messages(
-                topics=None if topics is None else list(topics), log_time_order=True)
-        )
-
-    def close(self) -> None:
-        """Close the file."""
-        self._stream.close()
+                    topics=topics, log_time_order=True):
+                yield BagMessage(channel.topic, message.data, message.log_time,
+                                 message.publish_time)
+        except _MCAP_ERRORS as exc:
+            raise BagError(f'{self.path}: damaged chunk: {_one_line(exc)}') from None
 
     def _read_rosbag2_metadata(self) -> str:
-        records = [m for m in self._reader.iter_metadata() if m.name == 'rosbag2']
+        try:
+            records = [m for m in self._reader.iter_metadata() if m.name == 'rosbag2']
+        except _MCAP_ERRORS as exc:
+            raise BagError(f'{self.path}: damaged metadata record: {_one_line(exc)}') from None
         return records[-1].metadata.get('serialized_metadata', '') if records else ''
 
 
@@ -268,7 +283,7 @@ def _decompressed(path: Path) -> BinaryIO:
     return target
 
 
-def _summary(stream: BinaryIO, reader: SeekingReader):
+def _summary(stream: BinaryIO, reader: SeekingReader) -> Summary | None:
     """Return the file's summary if it has one with statistics, else None."""
     stream.seek(-len(MAGIC), io.SEEK_END)
     if stream.read(len(MAGIC)) != MAGIC:
