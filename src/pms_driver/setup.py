@@ -22,6 +22,7 @@ setup(
     entry_points={
         'console_scripts': [
             'driver = pms_driver.driver_node:main',
+            'serial_emulator = pms_driver.serial_emulator:main',
         ],
     },
 )
