@@ -36,7 +36,8 @@ Kinds and their parameters
 - ``rest``: the input is held at ``offset`` [V] (normally 0 V) so the motor settles.
 - ``step``: at ``start`` the input jumps from ``offset`` [V] to ``offset + amplitude`` [V]
   (``amplitude`` non-zero, either sign) and holds it until ``end``.
-- ``sine``: ``offset + amplitude sin(frequency (t - start))`` [V], ``frequency`` in rad/s;
+- ``sine``: ``offset + amplitude sin(frequency (t - start))`` [V] commanded at each sample
+  instant t (:meth:`Segment.command`), ``frequency`` in rad/s;
   the first ``settle_cycles`` whole cycles let the transient die out, the next
   ``measured_cycles`` whole cycles are the ones to fit (0: every whole cycle left).
 - ``chirp``, ``prbs``: broadband excitation around ``offset`` with peak ``amplitude``; format
@@ -51,6 +52,8 @@ import dataclasses
 import json
 import math
 from typing import Any, Iterable
+
+import numpy as np
 
 __all__ = ['SEGMENTS_TOPIC', 'FORMAT', 'VERSION', 'KINDS', 'EVENTS', 'SegmentFormatError',
            'Segment', 'SegmentMark', 'encode_mark', 'decode_mark', 'segments_from_marks']
@@ -176,6 +179,28 @@ class Segment:
                 f'{self.duration / period:.3g} cycles at {self.frequency:.6g} rad/s, fewer '
                 f'than {self.settle_cycles} settling + {max(cycles, 1)} measured')
         return begin, begin + cycles * period
+
+    def command(self, time: float | np.ndarray) -> float | np.ndarray:
+        """Return the voltage [V] the experiment commands at ``time`` [s].
+
+        The command issued at a sample instant is held until the next one, so it shows in
+        the next sample's u. Defined for start <= time < end (not checked, so arrays work)
+        and for the kinds identification uses: rest, step and sine (phase 0 at ``start``,
+        which segment detection relies on to recover ``start``).
+
+        Raises
+        ------
+        SegmentFormatError
+            A chirp or prbs segment: format version 1 defines no command law for them.
+        """
+        if self.kind == 'sine':
+            return self.offset + self.amplitude * np.sin(self.frequency * (time - self.start))
+        if self.kind in ('chirp', 'prbs'):
+            raise SegmentFormatError(
+                f'segment {self.index}: format version {VERSION} defines no command law for '
+                f'a {self.kind}')
+        level = self.offset + (self.amplitude if self.kind == 'step' else 0.0)
+        return level + np.zeros_like(time) if isinstance(time, np.ndarray) else level
 
     def to_dict(self) -> dict[str, Any]:
         """Return the segment as the JSON-ready mapping used in marks."""

@@ -4,6 +4,7 @@ import dataclasses
 import json
 import math
 
+import numpy as np
 import pytest
 
 from pms_ident.segments import (
@@ -145,3 +146,20 @@ def test_measured_window_of_a_sine():
 def test_measured_window_refuses(segment, message):
     with pytest.raises(SegmentFormatError, match=message):
         segment.measured_window()
+
+
+@pytest.mark.parametrize('segment, expected', [
+    (SEGMENTS[0], [0.0, 0.0, 0.0]),
+    (SEGMENTS[1], [-2.5, -2.5, -2.5]),
+    (SEGMENTS[2], [0.1, 0.1 + 0.5 * math.sin(1.0), 0.1 + 0.5 * math.sin(2.0)]),
+], ids=['rest', 'step', 'sine-phase-0-at-start'])
+def test_command_law(segment, expected):
+    times = segment.start + np.array([0.0, 0.5, 1.0])
+    assert segment.command(times) == pytest.approx(expected, abs=1e-12)
+    assert segment.command(float(times[1])) == pytest.approx(expected[1], abs=1e-12)
+
+
+@pytest.mark.parametrize('segment', SEGMENTS[3:], ids=['chirp', 'prbs'])
+def test_command_law_is_not_defined_for_broadband_kinds(segment):
+    with pytest.raises(SegmentFormatError, match='no command law'):
+        segment.command(segment.start)
