@@ -1,0 +1,32 @@
+"""ROS-free identification of the PMS velocity model G(s) = k / (tau s + 1) (handout Q5–Q9).
+
+Inputs are numpy arrays of one synchronous recording: ``t`` [s], ``u`` [V] (the voltage held
+over the interval that ended at each sample, u[k] on (t[k-1], t[k]]) and ``y`` [rad/s],
+plus optionally the experiment's segment marks (:mod:`pms_ident.segments`).
+
+- :mod:`.segmentation`: check a recording, find its segments from marks or from u alone;
+- :mod:`.step`: step method (log-slope, as the handout, and nonlinear least squares);
+- :mod:`.frequency`: sine fits, Bode points and a first-order fit to them;
+- :mod:`.validation`: exact simulation on a measured input and the NRMSE fit;
+- :mod:`.figures`: PNG figures (imported on its own, so matplotlib loads only when used).
+
+Every result builds a :class:`pms_sim.first_order.FirstOrderModel` with ``.model()``.
+
+Examples
+--------
+>>> steps = identify_steps(t=t, u=u, y=y)                         # doctest: +SKIP
+>>> model = steps.model(experiment='bag run_3')                   # doctest: +SKIP
+>>> validate_model(model=model, t=t2, u=u2, y=y2).fit_percent     # doctest: +SKIP
+"""
+
+from pms_ident.identification.errors import IdentificationError
+from pms_ident.identification.segmentation import (
+    check_recording, detect_segments, find_segments, segment_span)
+from pms_ident.identification.validation import (
+    ValidationResult, nrmse_fit, simulate_first_order, validate_model)
+
+__all__ = [
+    'IdentificationError',
+    'check_recording', 'segment_span', 'find_segments', 'detect_segments',
+    'ValidationResult', 'simulate_first_order', 'nrmse_fit', 'validate_model',
+]
