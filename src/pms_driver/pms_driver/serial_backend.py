@@ -57,7 +57,8 @@ class _PortLost(Exception):
 class SerialBackend:
     """The PMS behind a serial bridge, behind the :class:`pms_driver.backend.Backend` Protocol.
 
-    Calibration arguments left at None take the bridge's defaults from its HELLO_ACK.
+    Calibration arguments left at None (or 0, which is never a valid scale) take the
+    bridge's defaults from its HELLO_ACK.
     Call the I/O methods from one thread (the driver's tick); :meth:`state` and
     :meth:`counters` may be read from any thread.
 
@@ -122,6 +123,8 @@ class SerialBackend:
         self._serial = serial
         if not isinstance(port, str) or not port:
             raise CalibrationError(f'port must name a serial device, got {port!r}')
+        if isinstance(baudrate, bool) or not isinstance(baudrate, int) or baudrate <= 0:
+            raise CalibrationError(f'baudrate must be a positive whole number, got {baudrate!r}')
         if tach_volts_per_rad_s is not None or adc_volts_per_count is not None:
             pair = (tach_volts_per_rad_s, adc_volts_per_count)
             if tach_counts_per_rad_s is not None or None in pair:
@@ -198,26 +201,18 @@ class SerialBackend:
                 ack = self._receive(min(deadline, time.monotonic() + _HELLO_INTERVAL),
                                     lambda message: isinstance(message, HelloAck))
             if ack is None:
-                raise BackendUnavailable(
-                    f'serial: no HELLO_ACK from {self._port_name} within '
-                    f'{self._open_timeout:g} s; is the bridge firmware running (at '
-                    f'{self._baudrate} baud)?')
+                raise self._open_failed(
+                    f'no HELLO_ACK from {self._port_name} within {self._open_timeout:g} s; is '
+                    f'the bridge firmware running (at {self._baudrate} baud)?')
             self._start_session(ack)
             report = self._zero(deadline)
         except _PortLost as error:
-            self._drop_port()
-            raise BackendUnavailable(f'serial: {self._port_name} failed while opening: '
-                                     f'{error}') from None
+            raise self._open_failed(f'{self._port_name} failed while opening: {error}') from None
         except BackendError as error:
-            self._drop_port()
-            raise BackendUnavailable(str(error)) from None
-        except BackendUnavailable:
-            self._drop_port()
-            raise
+            raise self._open_failed(str(error).removeprefix('serial: ')) from None
         if report is None:
-            self._drop_port()
-            raise BackendUnavailable(f'serial: {self._port_name} answered HELLO but no SAMPLE '
-                                     f'within {self._open_timeout:g} s')
+            raise self._open_failed(f'{self._port_name} answered HELLO but no SAMPLE within '
+                                    f'{self._open_timeout:g} s')
         return self._accept(report, at=0.0)
 
     def apply(self, voltage: float) -> None:
@@ -388,9 +383,15 @@ class SerialBackend:
                 self._next_attempt = now + self._reconnect_interval
                 self._state = (f'reconnecting: no HELLO_ACK from {self._port_name} within '
                                f'{self._open_timeout:g} s')
+                raise BackendError(f'serial: {self._state}')
             raise BackendError(f'serial: reconnecting to {self._port_name}: waiting for '
                                'HELLO_ACK')
         self._counters['reconnects'] += 1
+
+    def _open_failed(self, reason: str) -> BackendUnavailable:
+        self._drop_port()
+        self._state = 'closed'
+        return BackendUnavailable(f'serial: {reason}')
 
     def _lose(self, reason: str) -> BackendError:
         """Drop the connection after a failure; later calls reconnect. Returns the error."""

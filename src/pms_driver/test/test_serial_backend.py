@@ -10,6 +10,7 @@ import select
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -20,6 +21,7 @@ import pms_sim
 from pms_driver.errors import BackendError, BackendUnavailable
 from pms_driver.serial_backend import SerialBackend
 from pms_driver.serial_emulator import EMULATOR_BOARD_ID, send_control
+from pms_driver.serial_protocol import HelloAck, encode
 
 K_IDEAL = 168.28  # rad/s per V, SPEC §1
 TAU = 10.17e-3  # s
@@ -283,6 +285,31 @@ def test_no_bridge_on_the_port_is_unavailable(tmp_path):
         with pytest.raises(BackendError, match='call open'):
             missing.sample()
     finally:
+        os.close(master)
+        os.close(slave)
+
+
+def test_a_bridge_of_another_protocol_version_is_refused():
+    master, slave = os.openpty()
+    done = threading.Event()
+
+    def future_bridge():  # answers anything with a version-2 HELLO_ACK
+        while not done.is_set():
+            if select.select([master], [], [], 0.05)[0]:
+                os.read(master, 4096)
+                os.write(master, encode(HelloAck(2, 0x0001, 2048, 50.0, 1e-3, 2047), seq=0))
+
+    responder = threading.Thread(target=future_bridge)
+    responder.start()
+    try:
+        backend = SerialBackend(port=os.ttyname(slave), open_timeout=5.0)
+        with pytest.raises(BackendUnavailable, match='speaks protocol version 2, this driver '
+                                                     'version 1'):
+            backend.open(sample_time=PERIOD)
+        assert backend.state() == 'closed'
+    finally:
+        done.set()
+        responder.join()
         os.close(master)
         os.close(slave)
 
