@@ -195,7 +195,7 @@ class DacCalibration:
     @classmethod
     def symmetric(cls, *, volts_per_code: float, code_limit: int,
                   offset: float = 0.0) -> DacCalibration:
-        """A bipolar DAC with codes -code_limit .. +code_limit (the serial bridge's)."""
+        """Make a bipolar DAC with codes -code_limit .. +code_limit (the serial bridge's)."""
         _check_whole('code_limit', code_limit, minimum=1)
         return cls(volts_per_code=volts_per_code, code_min=-code_limit, code_max=code_limit,
                    offset=offset)
@@ -203,7 +203,7 @@ class DacCalibration:
     @classmethod
     def from_range(cls, analog_range: AnalogRange, *, gain: float = 1.0,
                    offset: float = 0.0) -> DacCalibration:
-        """A Comedi output range, corrected by the measured ``gain`` and ``offset`` [V].
+        """Make the DAC of a Comedi output range, corrected by measured ``gain``, ``offset``.
 
         The card outputs ``gain * nominal + offset`` for a nominal range voltage; the
         returned calibration gives the code that produces a wanted voltage.

@@ -232,7 +232,7 @@ class ComediBackend:
         """Drive 0 V, zero the angle and restart the time; return the sample at zero."""
         self._require_open()
         self._write(0.0)
-        if self._map.encoder is not None:
+        if self._map.position_source == 'encoder':
             self._counts = Unwrapper(bits=max(2, self._counter.maxdata.bit_length()),
                                      signed=False)
             self._zero = self._counts.update(self._read(self._counter))
@@ -257,7 +257,7 @@ class ComediBackend:
         self._state = 'closed'
 
     def counters(self) -> dict[str, int]:
-        """``samples``, ``read_errors``, ``write_errors``, ``dac_clamped`` (for /diagnostics)."""
+        """Return ``samples``, ``read_errors``, ``write_errors``, ``dac_clamped`` counts."""
         return dict(self._counters)
 
     # -- channels ---------------------------------------------------------------------------
@@ -273,7 +273,7 @@ class ComediBackend:
         tach = sorted(self._tach.to_raw(speed) for speed in (-self._max_speed, self._max_speed))
         self._tach_channel = self._resolve('tachometer input', channels.tach, comedi.SUBD_AI,
                                            tach)
-        if channels.encoder is not None:
+        if channels.position_source == 'encoder':
             self._counter = self._resolve('encoder counter', channels.encoder,
                                           comedi.SUBD_COUNTER, None)
         else:
@@ -342,7 +342,7 @@ class ComediBackend:
 
     def _measure(self, at: float) -> Sample:
         volts = self._tach_channel.scale.to_physical(self._read(self._tach_channel))
-        if self._map.encoder is not None:
+        if self._map.position_source == 'encoder':
             count = self._counts.update(self._read(self._counter)) - self._zero
             position = self._encoder.angle(count)
         else:

@@ -1,11 +1,11 @@
-"""A serial bridge on a pseudo-terminal, backed by the virtual PMS: ``ros2 run pms_driver
-serial_emulator``.
+"""A serial bridge on a pseudo-terminal, backed by the virtual PMS.
 
-It speaks docs/serial_protocol.md exactly as the bridge firmware does, so the ``serial``
-backend can be run, and its fault handling tested, without hardware. Like a real rig the
-plant runs on its own real-time clock: the simulator advances by the elapsed wall-clock
-time (in steps of ``--sample-time``), whether or not the host asks for samples; a REQUEST
-latches the state at the instant it is read and a COMMAND changes the DAC at that instant.
+Run it as ``ros2 run pms_driver serial_emulator``. It speaks docs/serial_protocol.md
+exactly as the bridge firmware does, so the ``serial`` backend can be run, and its fault
+handling tested, without hardware. Like a real rig the plant runs on its own real-time
+clock: the simulator advances by the elapsed wall-clock time (in steps of
+``--sample-time``), whether or not the host asks for samples; a REQUEST latches the state
+at the instant it is read and a COMMAND changes the DAC at that instant.
 The preset's ``computation_delay`` is left out: the host's delay is real here.
 
 Faults are injected on the command line (``--inject``, ``--*-rate``) or at runtime through
@@ -173,7 +173,7 @@ class Bridge:
         self.commands: list[int] = []
 
     def connect(self, now: float) -> None:
-        """A host (re)connected at ``now``: forget partial frames, restart the statistics."""
+        """Start a new host connection at ``now``: forget partial frames and statistics."""
         self.decoder.reset()
         self._last_host_frame = now
         self.commands = []
@@ -288,7 +288,7 @@ class FaultInjector:
         raise ValueError(f'unknown command {verb!r}; try help')
 
     def stalled(self, now: float) -> bool:
-        """True while a stall lasts."""
+        """Return True while a stall lasts."""
         return now < self.stall_until
 
     def outgoing(self, frame: bytes) -> bytes:
