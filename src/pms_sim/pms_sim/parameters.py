@@ -14,7 +14,7 @@ import yaml
 
 from pms_sim.errors import ParameterError
 
-__all__ = ['AMPLIFIER_GAIN', 'MotorParameters', 'Effects', 'SimulatorParameters',
+__all__ = ['AMPLIFIER_GAIN', 'DESCRIPTIONS', 'MotorParameters', 'Effects', 'SimulatorParameters',
            'PRESETS', 'preset', 'load_parameters']
 
 #: PA150 pre-amp + SA150 servo amplifier: 24 V out for 2.5 V in.
@@ -229,3 +229,29 @@ def load_parameters(path: str | Path) -> SimulatorParameters:
     data = dict(data)
     base = preset(str(data.pop('preset', 'ideal')))
     return base.replace(**data)
+
+
+#: What each flat simulator parameter is, with its unit (for ROS parameter descriptors).
+DESCRIPTIONS: dict[str, str] = {
+    'inertia': 'rotor inertia J [kg m^2]',
+    'torque_constant': 'torque constant Kt [N m/A]',
+    'back_emf_constant': 'back-EMF constant Kb [V s/rad]',
+    'damping': 'viscous friction d [N m s/rad]',
+    'resistance': 'armature resistance R [ohm]',
+    'inductance': 'armature inductance L [H]',
+    'amplifier_gain': 'amplifier gain ka [V/V]',
+    'dac_limit': 'DAC output saturation +- [V] (inf: none)',
+    'amplifier_limit': 'amplifier output saturation +- [V] (inf: none)',
+    'dead_zone': 'amplifier input dead band +- [V of DAC voltage]',
+    'coulomb_friction': 'Coulomb friction torque [N m]',
+    'stiction': 'breakaway torque at rest [N m] (>= coulomb_friction)',
+    'load_torque': 'constant load torque opposing positive rotation [N m]',
+    'brake_damping': 'magnetic brake viscous torque [N m s/rad]',
+    'extra_inertia': 'inertia disc added to the rotor [kg m^2]',
+    'tach_gain_error': 'tachometer calibration error, relative [1]',
+    'tach_ripple': 'tachometer ripple, relative amplitude [1]',
+    'tach_ripple_cycles': 'tachometer ripple cycles per revolution [1]',
+    'tach_noise': 'tachometer noise standard deviation [rad/s]',
+    'encoder_cpr': 'encoder counts per revolution (0: not quantised) [1]',
+    'computation_delay': 'delay from sample instant to DAC update [s] (< sample period)',
+}

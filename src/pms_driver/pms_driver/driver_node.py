@@ -1,0 +1,348 @@
+"""``ros2 run pms_driver driver``: the PMS motor driver node (SPEC §3).
+
+Publishes one ``joint_states`` message per sample (position rad, velocity rad/s, effort =
+the DAC voltage V held over the interval that ended at the sample), ``/diagnostics`` at
+1 Hz and, in lockstep, ``/clock``; takes ``voltage_command`` [V]. Services ``~/enable``
+(std_srvs/SetBool) and ``~/reset`` (std_srvs/Trigger).
+
+Time modes
+----------
+``realtime``: a dedicated thread ticks at ``rate_hz`` on absolute deadlines (no drift); a
+tick that starts a whole period late is an overrun and is counted, the schedule skips
+ahead. A command received during (t_k, t_k+1) is applied at tick k+1 (sample and hold).
+``lockstep`` (sim only): publish sample k and /clock, wait for the command answering it
+(or ``lockstep_timeout`` of wall time), integrate one period, repeat; runs as fast as the
+answering node. It starts once ``voltage_command`` has a publisher and ``joint_states``
+has ``lockstep_subscribers`` subscribers, so every node sees sample 0. Stamps are sample
+time from 0 s; nodes with ``use_sim_time`` follow /clock.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rosgraph_msgs.msg import Clock
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+from std_srvs.srv import SetBool, Trigger
+
+from pms_driver import interface
+from pms_driver.backend import Backend, Sample
+from pms_driver.errors import BackendError, BackendUnavailable
+from pms_driver.node_tools import Param, ParameterBinding, StartupError, run_node
+from pms_driver.safety import CommandGate, SafetyLimits
+from pms_driver.sim_backend import SimBackend
+from pms_sim.errors import ParameterError
+from pms_sim.parameters import DESCRIPTIONS, PRESETS, preset
+
+__all__ = ['DriverNode', 'main']
+
+BACKENDS = ('sim', 'serial', 'comedi')
+
+DRIVER_PARAMS = (
+    Param('backend', 'sim', 'motor backend: sim (virtual PMS), serial (bridge), comedi (DAQ)',
+          choices=BACKENDS, read_only=True),
+    Param('time_mode', 'realtime', 'realtime: wall-clock tick; lockstep: simulation only, '
+          'each sample waits for its command', choices=('realtime', 'lockstep'),
+          read_only=True),
+    Param('rate_hz', 1000.0, 'sample rate [Hz]', limits=(1.0, 5000.0)),
+    Param('max_voltage', 2.5, 'command saturation, +- [V]', limits=(0.0, 2.5)),
+    Param('command_timeout', 0.1, 'watchdog: no command for this long drives 0 V [s]',
+          limits=(0.001, 10.0)),
+    Param('lockstep_timeout', 0.5, 'lockstep: wall time to wait for a command before '
+          'stepping without one [s]', limits=(0.001, 60.0)),
+    Param('lockstep_subscribers', 1, 'lockstep: joint_states subscribers to wait for '
+          'before sample 0 [1]', limits=(0, 100), read_only=True),
+    Param('preset', 'virtual_pms', 'sim: simulator preset (ideal = Table 1 exactly)',
+          choices=tuple(sorted(PRESETS)), read_only=True),
+    Param('seed', 0, 'sim: tachometer noise seed [1]', limits=(0, 2**31 - 1), read_only=True),
+)
+
+
+def _sim_params(preset_name: str) -> tuple[Param, ...]:
+    """The simulator's physical parameters as ``sim.<name>``, defaults from the preset."""
+    defaults = preset(preset_name).as_flat_dict()
+    specs = []
+    for name, value in defaults.items():
+        default = int(value) if name == 'encoder_cpr' else float(value)
+        if default == float('inf'):
+            default = 1e9  # ROS has no infinite default that every tool shows; 1e9 V is none
+        specs.append(Param(f'sim.{name}', default, 'sim: ' + DESCRIPTIONS[name]))
+    return tuple(specs)
+
+
+def _flat(values: dict) -> dict:
+    return {name[4:]: value for name, value in values.items() if name.startswith('sim.')}
+
+
+class DriverNode(Node):
+    """The driver: a backend, a command gate, and the realtime or lockstep engine."""
+
+    def __init__(self, *, backend: Backend | None = None) -> None:
+        super().__init__('pms_driver')
+        self._params = ParameterBinding(self, DRIVER_PARAMS, validate=self._check_driver,
+                                        apply=self._apply_driver)
+        values = self._params.values
+        self._lockstep = values['time_mode'] == 'lockstep'
+        self._period_ns = round(1e9 / values['rate_hz'])
+        self._lock = threading.Lock()  # backend calls: realtime thread vs executor
+        if values['backend'] == 'sim':
+            self._sim_binding = ParameterBinding(
+                self, _sim_params(values['preset']), validate=self._check_sim,
+                apply=self._apply_sim)
+        self._backend = backend or self._make_backend(values)
+        if self._lockstep and not self._backend.supports_lockstep:
+            raise StartupError(f"time_mode 'lockstep' needs a simulated backend; "
+                               f"{values['backend']!r} runs in real time only")
+        self._gate = CommandGate(self._limits(values), now=0.0)
+        self._sample_pub = self.create_publisher(JointState, interface.JOINT_STATES,
+                                                 interface.SAMPLE_QOS)
+        self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.create_subscription(Float64, interface.VOLTAGE_COMMAND, self._on_command,
+                                 interface.COMMAND_QOS)
+        self.create_service(SetBool, '~/enable', self._on_enable)
+        self.create_service(Trigger, '~/reset', self._on_reset)
+        self._published = 0
+        self._overruns = 0
+        self._lockstep_timeouts = 0
+        self._faults = 0
+        self._backend_state = 'starting'
+        self._time_ns = 0
+        self._diag_mark = (time.monotonic(), 0)
+        self.create_timer(1.0, self._publish_diagnostics)
+        try:
+            self._sample = self._backend.open(sample_time=self._period_ns * 1e-9)
+        except (BackendError, BackendUnavailable) as error:
+            raise StartupError(str(error)) from None
+        self._backend_state = self._backend.state()
+        self._running = True
+        if self._lockstep:
+            self._clock_pub = self.create_publisher(Clock, '/clock', interface.CLOCK_QOS)
+            self._awaiting = False
+            self._wait_timer = self.create_timer(values['lockstep_timeout'], self._on_wait_timeout)
+            self._start_timer = self.create_timer(0.01, self._try_start_lockstep)
+            self.get_logger().info(
+                'lockstep: waiting for a voltage_command publisher and '
+                f'{values["lockstep_subscribers"]} joint_states subscriber(s)')
+        else:
+            self._thread = threading.Thread(target=self._realtime_loop, daemon=True)
+            self._thread.start()
+        self.get_logger().info(
+            f"driver up: backend {values['backend']}, {values['time_mode']}, "
+            f"{values['rate_hz']:g} Hz, max {values['max_voltage']:g} V")
+
+    # ---- parameters --------------------------------------------------------------------
+    @staticmethod
+    def _limits(values: dict) -> SafetyLimits:
+        return SafetyLimits(max_voltage=values['max_voltage'],
+                            command_timeout=values['command_timeout'])
+
+    def _make_backend(self, values: dict) -> Backend:
+        if values['backend'] == 'sim':
+            return SimBackend(self._sim_parameters(_flat(self._sim_binding.values)),
+                              seed=values['seed'])
+        raise StartupError(f"backend {values['backend']!r} is not available in this build")
+
+    def _sim_parameters(self, flat: dict):
+        plant = {name: (float('inf') if value >= 1e9 and name.endswith('_limit') else value)
+                 for name, value in flat.items()}
+        return preset(self._params['preset']).replace(**plant)
+
+    def _check_driver(self, candidate: dict) -> None:
+        self._limits(candidate).validate()
+        if candidate['backend'] == 'sim' and hasattr(self, '_sim_binding'):
+            delay = self._sim_binding['sim.computation_delay']
+            if delay >= 1.0 / candidate['rate_hz']:
+                raise ValueError(f'rate_hz {candidate["rate_hz"]:g} gives a sample period '
+                                 f'shorter than sim.computation_delay ({delay} s)')
+
+    def _apply_driver(self, values: dict, changed: set) -> None:
+        self._gate.limits = self._limits(values)
+        if 'rate_hz' in changed:
+            self._period_ns = round(1e9 / values['rate_hz'])
+            if isinstance(self._backend, SimBackend):
+                with self._lock:
+                    self._backend.reconfigure(sample_time=self._period_ns * 1e-9)
+        if 'lockstep_timeout' in changed and self._lockstep:
+            self.destroy_timer(self._wait_timer)
+            self._wait_timer = self.create_timer(values['lockstep_timeout'],
+                                                 self._on_wait_timeout)
+
+    def _check_sim(self, candidate: dict) -> None:
+        try:
+            params = self._sim_parameters(_flat(candidate))
+        except ParameterError as error:
+            raise ValueError(str(error)) from None
+        if params.effects.computation_delay >= self._period_ns * 1e-9:
+            raise ValueError('sim.computation_delay must be shorter than the sample period '
+                             f'({self._period_ns * 1e-9} s)')
+
+    def _apply_sim(self, values: dict, changed: set) -> None:
+        with self._lock:
+            self._backend.reconfigure(self._sim_parameters(_flat(values)))
+
+    # ---- commands and services ---------------------------------------------------------
+    def _now(self) -> float:
+        """The gate's clock [s]: sample time in lockstep, monotonic time in realtime."""
+        return self._time_ns * 1e-9 if self._lockstep else time.monotonic()
+
+    def _on_command(self, msg: Float64) -> None:
+        if not self._gate.offer(msg.data, now=self._now()):
+            self.get_logger().warning(f'refused non-finite voltage_command {msg.data}',
+                                      throttle_duration_sec=1.0)
+            return
+        if self._lockstep and self._awaiting:
+            self._advance_lockstep()
+
+    def _on_enable(self, request: SetBool.Request, response: SetBool.Response):
+        self._gate.forget()
+        self._gate.enabled = request.data
+        response.success = True
+        response.message = 'enabled' if request.data else 'disabled: holding 0 V'
+        self.get_logger().info(response.message)
+        return response
+
+    def _on_reset(self, request: Trigger.Request, response: Trigger.Response):
+        self._gate.forget()
+        try:
+            with self._lock:
+                self._sample = self._backend.reset()
+        except BackendError as error:
+            response.success, response.message = False, f'reset failed: {error}'
+            return response
+        response.success, response.message = True, 'motor reset: at rest, angle 0'
+        return response
+
+    # ---- lockstep engine ---------------------------------------------------------------
+    def _try_start_lockstep(self) -> None:
+        wanted = self._params['lockstep_subscribers']
+        if (self._sample_pub.get_subscription_count() < wanted
+                or self.count_publishers(interface.VOLTAGE_COMMAND) < 1):
+            return
+        self.destroy_timer(self._start_timer)
+        self.get_logger().info('lockstep: started')
+        self._publish_sample(self._sample)
+        self._awaiting = True
+        self._wait_timer.reset()
+
+    def _on_wait_timeout(self) -> None:
+        if self._awaiting:
+            self._lockstep_timeouts += 1
+            self._advance_lockstep()
+
+    def _advance_lockstep(self) -> None:
+        self._awaiting = False
+        self._backend.apply(self._gate.select(now=self._now()))
+        self._sample = self._backend.sample()
+        self._time_ns += self._period_ns
+        self._publish_sample(self._sample)
+        self._awaiting = True
+        self._wait_timer.reset()
+
+    # ---- realtime engine ---------------------------------------------------------------
+    def _realtime_loop(self) -> None:
+        deadline = time.monotonic_ns()
+        self._publish_realtime(self._sample)
+        while self._running:
+            period = self._period_ns
+            deadline += period
+            now = time.monotonic_ns()
+            if now - deadline >= period:
+                missed = (now - deadline) // period
+                self._overruns += missed
+                deadline += missed * period
+            elif deadline > now:
+                time.sleep((deadline - now) * 1e-9)
+            try:
+                with self._lock:
+                    self._sample = self._backend.sample()
+            except BackendError as error:
+                self._on_fault(error)
+                continue
+            self._publish_realtime(self._sample)
+            self._apply_realtime(self._gate.select(now=self._now()))
+
+    def _publish_realtime(self, sample: Sample) -> None:
+        self._time_ns = self.get_clock().now().nanoseconds
+        self._publish_sample(sample)
+
+    def _apply_realtime(self, voltage: float) -> None:
+        try:
+            with self._lock:
+                self._backend.apply(voltage)
+        except BackendError as error:
+            self._on_fault(error)
+
+    def _on_fault(self, error: BackendError) -> None:
+        self._faults += 1
+        self._gate.forget()
+        self._backend_state = f'fault: {error}'
+        self.get_logger().error(f'backend fault, holding 0 V: {error}',
+                                throttle_duration_sec=1.0)
+        try:
+            self._backend.apply(0.0)
+        except BackendError:
+            pass
+
+    # ---- publishing --------------------------------------------------------------------
+    def _publish_sample(self, sample: Sample) -> None:
+        if self._lockstep:
+            self._clock_pub.publish(Clock(clock=interface.time_message(self._time_ns)))
+        self._sample_pub.publish(interface.joint_state_message(sample, stamp_ns=self._time_ns))
+        self._published += 1
+
+    def _publish_diagnostics(self) -> None:
+        now = time.monotonic()
+        then, count = self._diag_mark
+        rate = (self._published - count) / (now - then) if now > then else 0.0
+        self._diag_mark = (now, self._published)
+        if not self._backend_state.startswith('fault'):
+            self._backend_state = self._backend.state()
+        gate = self._gate
+        level = DiagnosticStatus.OK
+        message = 'ok'
+        if self._backend_state.startswith('fault'):
+            level, message = DiagnosticStatus.ERROR, self._backend_state
+        elif gate.timed_out:
+            level, message = DiagnosticStatus.WARN, 'watchdog: no command, holding 0 V'
+        elif not gate.enabled:
+            level, message = DiagnosticStatus.WARN, 'disabled: holding 0 V'
+        values = {
+            'backend': self._params['backend'], 'time_mode': self._params['time_mode'],
+            'backend_state': self._backend_state, 'rate_hz_set': self._params['rate_hz'],
+            'rate_hz_achieved': round(rate, 1), 'samples': self._published,
+            'overruns': self._overruns, 'watchdog_trips': gate.watchdog_trips,
+            'saturated_commands': gate.saturated, 'rejected_commands': gate.rejected,
+            'commands': gate.commands, 'lockstep_timeouts': self._lockstep_timeouts,
+            'faults': self._faults, 'enabled': gate.enabled,
+        }
+        status = DiagnosticStatus(level=level, name='pms_driver: motor', message=message,
+                                  hardware_id=f'pms-{self._params["backend"]}',
+                                  values=[KeyValue(key=k, value=str(v))
+                                          for k, v in values.items()])
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = self.get_clock().now().to_msg()
+        self._diag_pub.publish(array)
+
+    def on_exit(self) -> None:
+        """Clean shutdown: stop ticking and drive 0 V."""
+        self._running = False
+        if hasattr(self, '_thread'):
+            self._thread.join(timeout=1.0)
+        try:
+            self._backend.apply(0.0)
+            self._backend.close()
+        except BackendError as error:
+            self.get_logger().error(f'could not drive 0 V on shutdown: {error}')
+
+
+def main(args: list[str] | None = None) -> int:
+    """Run the driver node."""
+    return run_node(DriverNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

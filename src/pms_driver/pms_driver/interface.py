@@ -1,0 +1,69 @@
+"""The ROS interface contract of SPEC §3 in one place: names, QoS and message layout.
+
+QoS choices
+-----------
+``SAMPLE_QOS`` (joint_states): reliable, keep last 100, volatile. Identification and the
+lockstep handshake must not lose a sample; 100 samples buffer 0.1 s at 1 kHz. Best-effort
+subscribers (plotting tools) are still compatible.
+``COMMAND_QOS`` (voltage_command, setpoints): reliable, keep last 10.
+``CLOCK_QOS`` (/clock): best effort, keep last 1, as rclcpp's ClockQoS and ``ros2 bag play``:
+only the newest time matters.
+"""
+
+from __future__ import annotations
+
+import math
+
+from builtin_interfaces.msg import Time
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+
+from pms_sim.simulator import Sample
+
+__all__ = ['JOINT_NAME', 'JOINT_STATES', 'VOLTAGE_COMMAND', 'VELOCITY_SETPOINT',
+           'POSITION_SETPOINT', 'SEGMENTS', 'SAMPLE_QOS', 'COMMAND_QOS', 'CLOCK_QOS',
+           'joint_state_message', 'read_joint_state', 'time_message']
+
+JOINT_NAME = 'pms_motor'
+JOINT_STATES = 'joint_states'
+VOLTAGE_COMMAND = 'voltage_command'
+VELOCITY_SETPOINT = 'velocity_setpoint'
+POSITION_SETPOINT = 'position_setpoint'
+#: the experiment's segment marks (std_msgs/String, JSON; see pms_ident.segments)
+SEGMENTS = 'experiment/segments'
+
+SAMPLE_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                        history=HistoryPolicy.KEEP_LAST)
+COMMAND_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                         history=HistoryPolicy.KEEP_LAST)
+CLOCK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT,
+                       history=HistoryPolicy.KEEP_LAST)
+
+
+def time_message(nanoseconds: int) -> Time:
+    """Return a builtin_interfaces/Time for ``nanoseconds`` since the epoch."""
+    return Time(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
+
+
+def joint_state_message(sample: Sample, *, stamp_ns: int) -> JointState:
+    """Return the joint_states message of one sample (position rad, velocity rad/s,
+    effort = applied DAC voltage V), stamped at the sample instant ``stamp_ns``."""
+    msg = JointState()
+    msg.header.stamp = time_message(stamp_ns)
+    msg.name = [JOINT_NAME]
+    msg.position = [sample.position]
+    msg.velocity = [sample.velocity]
+    msg.effort = [sample.voltage]
+    return msg
+
+
+def read_joint_state(msg: JointState) -> tuple[float, float, float, float] | None:
+    """Return (stamp [s], position [rad], velocity [rad/s], voltage [V]) of the motor joint,
+    or None when the message does not carry a complete, finite sample of it."""
+    try:
+        index = list(msg.name).index(JOINT_NAME) if msg.name else 0
+        values = (msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9,
+                  msg.position[index], msg.velocity[index], msg.effort[index])
+    except (ValueError, IndexError):
+        return None
+    return values if all(math.isfinite(v) for v in values) else None
