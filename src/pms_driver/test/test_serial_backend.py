@@ -46,11 +46,16 @@ class Emulator:
              '--control', str(self.control_path), *args],
             stdout=subprocess.PIPE, stderr=self.stderr, env=env)
         self._output = b''
-        first = self.readline(timeout=30.0)
-        assert first.startswith('serial_emulator: listening on /dev/'), first + self.errors()
-        self.device = first.rsplit(' ', 1)[1]
-        assert self.readline(timeout=5.0) == f'serial_emulator: link {self.link} -> {self.device}'
-        assert self.readline(timeout=5.0).startswith('serial_emulator: control socket')
+        try:
+            first = self.readline(timeout=30.0)
+            assert first.startswith('serial_emulator: listening on /dev/'), first + self.errors()
+            self.device = first.rsplit(' ', 1)[1]
+            assert self.readline(timeout=5.0) == \
+                f'serial_emulator: link {self.link} -> {self.device}'
+            assert self.readline(timeout=5.0).startswith('serial_emulator: control socket')
+        except BaseException:
+            self.stop()  # never leave a half-started emulator running
+            raise
 
     def readline(self, *, timeout):
         """The next stdout line, waiting at most ``timeout`` [s] for it."""
