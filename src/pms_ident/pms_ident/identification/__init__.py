@@ -22,11 +22,16 @@ Examples
 from pms_ident.identification.errors import IdentificationError
 from pms_ident.identification.segmentation import (
     check_recording, detect_segments, find_segments, segment_span)
+from pms_ident.identification.step import (
+    TAU_DEFINITION_STEP, TAU_DEFINITION_STEP_NONLINEAR, StepEstimate, StepIdentification,
+    StepNonlinearFit, StepResult, identify_step, identify_steps)
 from pms_ident.identification.validation import (
     ValidationResult, nrmse_fit, simulate_first_order, validate_model)
 
 __all__ = [
     'IdentificationError',
     'check_recording', 'segment_span', 'find_segments', 'detect_segments',
+    'TAU_DEFINITION_STEP', 'TAU_DEFINITION_STEP_NONLINEAR', 'StepNonlinearFit', 'StepResult',
+    'StepEstimate', 'StepIdentification', 'identify_step', 'identify_steps',
     'ValidationResult', 'simulate_first_order', 'nrmse_fit', 'validate_model',
 ]
