@@ -20,6 +20,9 @@ Examples
 """
 
 from pms_ident.identification.errors import IdentificationError
+from pms_ident.identification.frequency import (
+    TAU_DEFINITION_FREQUENCY, FrequencyPoint, FrequencyResult, SineFit, fit_sine,
+    identify_frequency)
 from pms_ident.identification.segmentation import (
     check_recording, detect_segments, find_segments, segment_span)
 from pms_ident.identification.step import (
@@ -33,5 +36,7 @@ __all__ = [
     'check_recording', 'segment_span', 'find_segments', 'detect_segments',
     'TAU_DEFINITION_STEP', 'TAU_DEFINITION_STEP_NONLINEAR', 'StepNonlinearFit', 'StepResult',
     'StepEstimate', 'StepIdentification', 'identify_step', 'identify_steps',
+    'TAU_DEFINITION_FREQUENCY', 'SineFit', 'FrequencyPoint', 'FrequencyResult', 'fit_sine',
+    'identify_frequency',
     'ValidationResult', 'simulate_first_order', 'nrmse_fit', 'validate_model',
 ]
