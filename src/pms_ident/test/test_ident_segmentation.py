@@ -1,6 +1,5 @@
 """Segments from the experiment's marks and from the input alone, and refused recordings."""
 
-import dataclasses
 import math
 import time
 
@@ -8,7 +7,8 @@ import numpy as np
 import pytest
 
 from pms_ident.identification import (
-    IdentificationError, check_recording, detect_segments, find_segments, segment_span)
+    IdentificationError, check_recording, detect_segments, find_segments, identify_frequency,
+    identify_steps, segment_span, simulate_first_order, validate_model)
 from pms_ident.segments import Segment
 
 DT = 1e-3  # s, the lab's 1 kHz sample rate
@@ -167,16 +167,21 @@ def test_bad_recordings_are_refused(change, message):
         check_recording(**recording)
 
 
-def test_detection_of_an_hour_takes_seconds():
+def test_an_hour_at_1khz_identifies_in_seconds():
     block = _plan([REST, ('step', 1.0, {'amplitude': 1.0}), REST, _sine(20.0, 1, 3),
                    ('rest', 0.2, {}), _sine(200.0, 4, 16)])
     t_block, u_block = _record(block)
     repeats = round(3600.0 / t_block[-1])
     u = np.concatenate([u_block[1:]] * repeats)
     t = DT * np.arange(u.size)
+    y = simulate_first_order(t=t, u=u, k=168.29, tau=0.01017)
+    y += np.random.default_rng(0).normal(0.0, 0.5, t.size)
     began = time.perf_counter()
     found = detect_segments(t=t, u=u)
-    assert time.perf_counter() - began < 10.0
+    steps = identify_steps(t=t, u=u, y=y, segments=found)
+    sweep = identify_frequency(t=t, u=u, y=y, segments=found)
+    fit = validate_model(model=steps.model(), t=t, u=u, y=y).fit_percent
+    assert time.perf_counter() - began < 30.0  # about 4 s on a laptop core
     assert [segment.kind for segment in found] == [segment.kind for segment in block] * repeats
-    assert dataclasses.replace(found[-5], start=0.0, end=1.0) == dataclasses.replace(
-        block[1], index=found[-5].index, start=0.0, end=1.0)
+    assert len(steps.steps) == repeats and len(sweep.points) == 2 * repeats
+    assert steps.log_slope.k == pytest.approx(168.29, rel=1e-3) and fit > 99.0

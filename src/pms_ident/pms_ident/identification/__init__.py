@@ -10,13 +10,15 @@ plus optionally the experiment's segment marks (:mod:`pms_ident.segments`).
 - :mod:`.validation`: exact simulation on a measured input and the NRMSE fit;
 - :mod:`.figures`: PNG figures (imported on its own, so matplotlib loads only when used).
 
-Every result builds a :class:`pms_sim.first_order.FirstOrderModel` with ``.model()``.
+Step and frequency results build a :class:`pms_sim.first_order.FirstOrderModel` with
+``.model()``.
 
-Examples
---------
->>> steps = identify_steps(t=t, u=u, y=y)                         # doctest: +SKIP
->>> model = steps.model(experiment='bag run_3')                   # doctest: +SKIP
->>> validate_model(model=model, t=t2, u=u2, y=y2).fit_percent     # doctest: +SKIP
+Typical use (``t, u, y`` from a bag, ``marks`` from ``experiment/segments`` if recorded)::
+
+    segments = segments_from_marks(decode_mark(text) for text in marks)   # or None
+    steps = identify_steps(t=t, u=u, y=y, segments=segments)
+    model = steps.model(experiment='run 3')           # a FirstOrderModel, save_model() it
+    validate_model(model=model, t=t2, u=u2, y=y2).fit_percent
 """
 
 from pms_ident.identification.errors import IdentificationError

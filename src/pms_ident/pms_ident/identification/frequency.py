@@ -198,7 +198,7 @@ class FrequencyResult:
     sampled_phase: np.ndarray
 
     def model(self, *, experiment: str = '') -> FirstOrderModel:
-        """Return the fitted first-order model (method 'frequency').
+        """Return the fitted first-order model, method 'frequency'.
 
         Parameters
         ----------
@@ -288,7 +288,8 @@ def identify_frequency(*, t: np.ndarray, u: np.ndarray, y: np.ndarray,
         The recording: sample instants [s], input [V] (u[k] held over (t[k-1], t[k]]),
         speed [rad/s].
     segments : sequence of Segment, optional
-        The experiment's marks; without them the segments are detected from u.
+        The experiment's marks; without them the segments are detected from u with the
+        default settings (pass ``find_segments(...)`` for others).
     fit_delay : bool
         Fit a dead time along with k and tau.
 

@@ -382,7 +382,8 @@ def identify_steps(*, t: np.ndarray, u: np.ndarray, y: np.ndarray,
     t, u, y : array_like
         The recording: sample instants [s], input [V], speed [rad/s].
     segments : sequence of Segment, optional
-        The experiment's marks; without them the segments are detected from u.
+        The experiment's marks; without them the segments are detected from u with the
+        default settings (pass ``find_segments(...)`` for others).
     tail_fraction, n_sigma, floor_fraction, fit_delay
         See :func:`identify_step`.
 

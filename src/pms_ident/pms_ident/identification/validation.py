@@ -124,7 +124,7 @@ def simulate_first_order(*, t: np.ndarray, u: np.ndarray, k: float, tau: float,
     >>> t = np.arange(0.0, 0.05, 1e-3)
     >>> y = simulate_first_order(t=t, u=np.ones_like(t), k=168.29, tau=0.01017)
     >>> round(float(y[-1]), 2)  # 49 ms = 4.8 tau after the step
-    167.02
+    166.93
     """
     t, u, _ = check_recording(t=t, u=u)
     _check_parameters(k=k, tau=tau, delay=delay)
