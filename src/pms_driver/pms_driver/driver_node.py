@@ -31,20 +31,22 @@ from std_srvs.srv import SetBool, Trigger
 
 from pms_driver import interface
 from pms_driver.backend import Backend, Sample
-from pms_driver.errors import BackendError, BackendUnavailable
+from pms_driver.comedi_backend import ComediBackend
+from pms_driver.errors import BackendError, DriverError
 from pms_driver.node_tools import Param, ParameterBinding, StartupError, run_node
 from pms_driver.safety import CommandGate, SafetyLimits
+from pms_driver.serial_backend import SerialBackend
 from pms_driver.sim_backend import SimBackend
 from pms_sim.errors import ParameterError
 from pms_sim.parameters import DESCRIPTIONS, PRESETS, preset
 
 __all__ = ['DriverNode', 'main']
 
-BACKENDS = ('sim', 'serial', 'comedi')
+BACKENDS = {'sim': SimBackend, 'serial': SerialBackend, 'comedi': ComediBackend}
 
 DRIVER_PARAMS = (
     Param('backend', 'sim', 'motor backend: sim (virtual PMS), serial (bridge), comedi (DAQ)',
-          choices=BACKENDS, read_only=True),
+          choices=tuple(BACKENDS), read_only=True),
     Param('time_mode', 'realtime', 'realtime: wall-clock tick; lockstep: simulation only, '
           'each sample waits for its command', choices=('realtime', 'lockstep'),
           read_only=True),
@@ -60,6 +62,70 @@ DRIVER_PARAMS = (
           choices=tuple(sorted(PRESETS)), read_only=True),
     Param('seed', 0, 'sim: tachometer noise seed [1]', limits=(0, 2**31 - 1), read_only=True),
 )
+
+
+#: Hardware backends: read-only parameters mapped onto the constructors' keyword arguments.
+#: 0 (or -1 for a subdevice/range) means "use the bridge's / card's own value".
+HARDWARE_PARAMS = {
+    'serial': (
+        Param('serial.port', '/dev/ttyACM0', 'serial: bridge device (or the emulator link)',
+              read_only=True),
+        Param('serial.baudrate', 1_000_000, 'serial: baud rate [bit/s]', limits=(9600, 12_000_000),
+              read_only=True),
+        Param('serial.counts_per_rev', 0, 'serial: encoder counts per revolution [1] '
+              '(0: the bridge default)', limits=(0, 1_000_000), read_only=True),
+        Param('serial.tach_counts_per_rad_s', 0.0, 'serial: tachometer ADC counts per rad/s '
+              '[1/(rad/s)] (0: the bridge default)', limits=(0.0, 1e6), read_only=True),
+        Param('serial.tach_offset', 0.0, 'serial: tachometer ADC counts at standstill [1]',
+              read_only=True),
+        Param('serial.dac_volts_per_code', 0.0, 'serial: DAC scale [V per code] '
+              '(0: the bridge default)', limits=(0.0, 1.0), read_only=True),
+        Param('serial.dac_offset', 0.0, 'serial: DAC output at code 0 [V]', read_only=True),
+    ),
+    'comedi': (
+        Param('comedi.device', '/dev/comedi0', 'comedi: device file', read_only=True),
+        Param('comedi.ao_subdevice', -1, 'comedi: analog-out subdevice [1] (-1: find)',
+              limits=(-1, 64), read_only=True),
+        Param('comedi.ao_channel', 0, 'comedi: analog-out channel of the command [1]',
+              limits=(0, 64), read_only=True),
+        Param('comedi.ai_subdevice', -1, 'comedi: analog-in subdevice [1] (-1: find)',
+              limits=(-1, 64), read_only=True),
+        Param('comedi.tach_channel', 0, 'comedi: analog-in channel of the tachometer [1]',
+              limits=(0, 64), read_only=True),
+        Param('comedi.position_source', 'encoder', 'comedi: angle from the encoder counter '
+              'or the output potentiometer', choices=('encoder', 'potentiometer'),
+              read_only=True),
+        Param('comedi.counter_subdevice', -1, 'comedi: counter subdevice of the encoder [1] '
+              '(-1: find)', limits=(-1, 64), read_only=True),
+        Param('comedi.counter_channel', 0, 'comedi: counter channel [1]', limits=(0, 64),
+              read_only=True),
+        Param('comedi.pot_channel', 1, 'comedi: analog-in channel of the potentiometer [1]',
+              limits=(0, 64), read_only=True),
+        Param('comedi.counts_per_rev', 2048, 'comedi: encoder counts per revolution [1]',
+              limits=(1, 1_000_000), read_only=True),
+        Param('comedi.tach_volts_per_rad_s', 0.02, 'comedi: tachometer scale [V per rad/s]',
+              limits=(1e-6, 10.0), read_only=True),
+        Param('comedi.tach_offset', 0.0, 'comedi: tachometer output at standstill [V]',
+              read_only=True),
+        Param('comedi.dac_gain', 1.0, 'comedi: DAC gain correction [V/V]', limits=(0.5, 2.0),
+              read_only=True),
+        Param('comedi.dac_offset', 0.0, 'comedi: DAC offset correction [V]', read_only=True),
+    ),
+}
+
+
+def _hardware_kwargs(values: dict, prefix: str) -> dict:
+    """Constructor keywords from ``prefix.*`` parameters; 0 / -1 sentinels become None."""
+    kwargs = {}
+    for name, value in values.items():
+        if not name.startswith(prefix):
+            continue
+        key = name[len(prefix):]
+        sentinel = (value == -1 and key.endswith('subdevice')) or (
+            value == 0 and prefix == 'serial.' and key in (
+                'counts_per_rev', 'tach_counts_per_rad_s', 'dac_volts_per_code'))
+        kwargs[key] = None if sentinel else value
+    return kwargs
 
 
 def _sim_params(preset_name: str) -> tuple[Param, ...]:
@@ -89,14 +155,19 @@ class DriverNode(Node):
         self._lockstep = values['time_mode'] == 'lockstep'
         self._period_ns = round(1e9 / values['rate_hz'])
         self._lock = threading.Lock()  # backend calls: realtime thread vs executor
+        if self._lockstep and not BACKENDS[values['backend']].supports_lockstep:
+            raise StartupError(f"time_mode 'lockstep' needs a simulated backend; "
+                               f"{values['backend']!r} runs in real time only")
         if values['backend'] == 'sim':
             self._sim_binding = ParameterBinding(
                 self, _sim_params(values['preset']), validate=self._check_sim,
                 apply=self._apply_sim)
-        self._backend = backend or self._make_backend(values)
-        if self._lockstep and not self._backend.supports_lockstep:
-            raise StartupError(f"time_mode 'lockstep' needs a simulated backend; "
-                               f"{values['backend']!r} runs in real time only")
+        else:
+            self._hardware_binding = ParameterBinding(self, HARDWARE_PARAMS[values['backend']])
+        try:
+            self._backend = backend or self._make_backend(values)
+        except DriverError as error:
+            raise StartupError(str(error)) from None
         self._gate = CommandGate(self._limits(values), now=0.0)
         self._sample_pub = self.create_publisher(JointState, interface.JOINT_STATES,
                                                  interface.SAMPLE_QOS)
@@ -109,15 +180,15 @@ class DriverNode(Node):
         self._overruns = 0
         self._lockstep_timeouts = 0
         self._faults = 0
-        self._backend_state = 'starting'
+        self._last_fault = ''
+        self._faults_reported = 0
         self._time_ns = 0
         self._diag_mark = (time.monotonic(), 0)
         self.create_timer(1.0, self._publish_diagnostics)
         try:
             self._sample = self._backend.open(sample_time=self._period_ns * 1e-9)
-        except (BackendError, BackendUnavailable) as error:
+        except DriverError as error:
             raise StartupError(str(error)) from None
-        self._backend_state = self._backend.state()
         self._running = True
         if self._lockstep:
             self._clock_pub = self.create_publisher(Clock, '/clock', interface.CLOCK_QOS)
@@ -141,10 +212,11 @@ class DriverNode(Node):
                             command_timeout=values['command_timeout'])
 
     def _make_backend(self, values: dict) -> Backend:
-        if values['backend'] == 'sim':
+        name = values['backend']
+        if name == 'sim':
             return SimBackend(self._sim_parameters(_flat(self._sim_binding.values)),
                               seed=values['seed'])
-        raise StartupError(f"backend {values['backend']!r} is not available in this build")
+        return BACKENDS[name](**_hardware_kwargs(self._hardware_binding.values, name + '.'))
 
     def _sim_parameters(self, flat: dict):
         plant = {name: (float('inf') if value >= 1e9 and name.endswith('_limit') else value)
@@ -193,7 +265,7 @@ class DriverNode(Node):
         if not self._gate.offer(msg.data, now=self._now()):
             self.get_logger().warning(f'refused non-finite voltage_command {msg.data}',
                                       throttle_duration_sec=1.0)
-            return
+        # in lockstep a refused command still answers the sample: the held one is kept
         if self._lockstep and self._awaiting:
             self._advance_lockstep()
 
@@ -279,7 +351,7 @@ class DriverNode(Node):
     def _on_fault(self, error: BackendError) -> None:
         self._faults += 1
         self._gate.forget()
-        self._backend_state = f'fault: {error}'
+        self._last_fault = str(error)
         self.get_logger().error(f'backend fault, holding 0 V: {error}',
                                 throttle_duration_sec=1.0)
         try:
@@ -299,26 +371,32 @@ class DriverNode(Node):
         then, count = self._diag_mark
         rate = (self._published - count) / (now - then) if now > then else 0.0
         self._diag_mark = (now, self._published)
-        if not self._backend_state.startswith('fault'):
-            self._backend_state = self._backend.state()
+        state = self._backend.state()
+        new_faults = self._faults - self._faults_reported
+        self._faults_reported = self._faults
         gate = self._gate
         level = DiagnosticStatus.OK
         message = 'ok'
-        if self._backend_state.startswith('fault'):
-            level, message = DiagnosticStatus.ERROR, self._backend_state
+        if new_faults:
+            level, message = DiagnosticStatus.ERROR, f'{new_faults} fault(s): {self._last_fault}'
+        elif not state.startswith('ok'):
+            level, message = DiagnosticStatus.WARN, state
         elif gate.timed_out:
             level, message = DiagnosticStatus.WARN, 'watchdog: no command, holding 0 V'
         elif not gate.enabled:
             level, message = DiagnosticStatus.WARN, 'disabled: holding 0 V'
         values = {
             'backend': self._params['backend'], 'time_mode': self._params['time_mode'],
-            'backend_state': self._backend_state, 'rate_hz_set': self._params['rate_hz'],
+            'backend_state': state, 'rate_hz_set': self._params['rate_hz'],
             'rate_hz_achieved': round(rate, 1), 'samples': self._published,
             'overruns': self._overruns, 'watchdog_trips': gate.watchdog_trips,
             'saturated_commands': gate.saturated, 'rejected_commands': gate.rejected,
             'commands': gate.commands, 'lockstep_timeouts': self._lockstep_timeouts,
-            'faults': self._faults, 'enabled': gate.enabled,
+            'faults': self._faults, 'last_fault': self._last_fault, 'enabled': gate.enabled,
         }
+        counters = getattr(self._backend, 'counters', None)
+        if counters is not None:
+            values.update({f'device_{key}': value for key, value in counters().items()})
         status = DiagnosticStatus(level=level, name='pms_driver: motor', message=message,
                                   hardware_id=f'pms-{self._params["backend"]}',
                                   values=[KeyValue(key=k, value=str(v))

@@ -1,0 +1,134 @@
+"""Start installed ROS executables as processes and always stop them (ROS-free).
+
+What ``ros2 run PKG EXE --ros-args ...`` does, for machines without the ros2 CLI: find
+``<prefix>/lib/PKG/EXE`` through the ament index, run it, and stop it with SIGINT, then
+SIGKILL after a timeout. Used by the lab orchestration and by the system tests.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+__all__ = ['executable_path', 'ros_arguments', 'NodeProcess']
+
+
+def executable_path(package: str, executable: str) -> Path:
+    """Return where ``ros2 run package executable`` would find the program.
+
+    Raises
+    ------
+    FileNotFoundError
+        The package is not in the ament index (AMENT_PREFIX_PATH) or lacks the executable.
+    """
+    from ament_index_python.packages import PackageNotFoundError, get_package_prefix
+
+    try:
+        prefix = get_package_prefix(package)
+    except (PackageNotFoundError, OSError, EnvironmentError) as error:
+        raise FileNotFoundError(f'package {package!r} not found in the ament index '
+                                f'(is AMENT_PREFIX_PATH set? {error})') from None
+    path = Path(prefix) / 'lib' / package / executable
+    if not os.access(path, os.X_OK):
+        raise FileNotFoundError(f'package {package!r} has no executable {executable!r} '
+                                f'at {path}')
+    return path
+
+
+def _parameter_text(value: Any) -> str:
+    if isinstance(value, bool):
+        return 'true' if value else 'false'
+    if isinstance(value, float):
+        return repr(value)
+    if isinstance(value, (list, tuple)):
+        return '[' + ', '.join(_parameter_text(v) for v in value) + ']'
+    return str(value)
+
+
+def ros_arguments(*, parameters: Mapping[str, Any] | None = None,
+                  remappings: Mapping[str, str] | None = None,
+                  parameter_files: Sequence[str | Path] = (),
+                  log_level: str | None = None) -> list[str]:
+    """Return ``--ros-args`` arguments: ``-p name:=value``, ``--params-file``, ``-r a:=b``.
+
+    Floats keep their type (``1.0`` stays a double), so typed parameters are accepted.
+    """
+    args = ['--ros-args']
+    for path in parameter_files:
+        args += ['--params-file', str(path)]
+    for name, value in (parameters or {}).items():
+        args += ['-p', f'{name}:={_parameter_text(value)}']
+    for source, target in (remappings or {}).items():
+        args += ['-r', f'{source}:={target}']
+    if log_level:
+        args += ['--log-level', log_level]
+    return args
+
+
+class NodeProcess:
+    """One running executable; stopping it is guaranteed by :meth:`stop` / the context manager.
+
+    Parameters
+    ----------
+    package, executable : str
+        What to run, as for ``ros2 run``.
+    arguments : sequence of str
+        Its command line (e.g. from :func:`ros_arguments`).
+    env : mapping, optional
+        Environment (default: this process's).
+    log_path : path, optional
+        File that receives stdout and stderr (default: inherited).
+    """
+
+    def __init__(self, package: str, executable: str, arguments: Sequence[str] = (), *,
+                 env: Mapping[str, str] | None = None, log_path: str | Path | None = None,
+                 stdout: int | None = None) -> None:
+        self.name = f'{package}/{executable}'
+        command = [str(executable_path(package, executable)), *arguments]
+        self._log = open(log_path, 'ab') if log_path is not None else None
+        out = self._log if self._log is not None else stdout
+        self.process = subprocess.Popen(
+            command, env=dict(env) if env is not None else None, stdout=out,
+            stderr=subprocess.STDOUT if out is not None else None, stdin=subprocess.DEVNULL)
+
+    @property
+    def pid(self) -> int:
+        """Process id."""
+        return self.process.pid
+
+    def poll(self) -> int | None:
+        """Exit code, or None while running."""
+        return self.process.poll()
+
+    def wait(self, timeout: float | None = None) -> int:
+        """Wait for the process to end by itself; return its exit code."""
+        return self.process.wait(timeout=timeout)
+
+    def stop(self, *, timeout: float = 10.0) -> int:
+        """SIGINT, then SIGKILL after ``timeout`` [s]; return the exit code."""
+        if self.process.poll() is None:
+            self.process.send_signal(signal.SIGINT)
+            try:
+                self.process.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait()
+        if self._log is not None:
+            self._log.close()
+            self._log = None
+        return self.process.returncode
+
+    def kill(self) -> None:
+        """SIGKILL now (to test what survives a crash)."""
+        if self.process.poll() is None:
+            self.process.kill()
+            self.process.wait()
+
+    def __enter__(self) -> 'NodeProcess':
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
