@@ -21,7 +21,7 @@ from sensor_msgs.msg import JointState
 from pms_sim.simulator import Sample
 
 __all__ = ['JOINT_NAME', 'JOINT_STATES', 'VOLTAGE_COMMAND', 'VELOCITY_SETPOINT',
-           'POSITION_SETPOINT', 'SEGMENTS', 'SAMPLE_QOS', 'COMMAND_QOS', 'CLOCK_QOS',
+           'POSITION_SETPOINT', 'SAMPLE_QOS', 'COMMAND_QOS', 'CLOCK_QOS',
            'joint_state_message', 'read_joint_state', 'time_message']
 
 JOINT_NAME = 'pms_motor'
@@ -29,8 +29,6 @@ JOINT_STATES = 'joint_states'
 VOLTAGE_COMMAND = 'voltage_command'
 VELOCITY_SETPOINT = 'velocity_setpoint'
 POSITION_SETPOINT = 'position_setpoint'
-#: the experiment's segment marks (std_msgs/String, JSON; see pms_ident.segments)
-SEGMENTS = 'experiment/segments'
 
 SAMPLE_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
                         history=HistoryPolicy.KEEP_LAST)
