@@ -173,6 +173,13 @@ def test_unusable_sines_are_skipped_with_the_reason():
     assert len(result.points) == FREQUENCIES.size - 1
 
 
+def test_a_sine_the_driver_did_not_apply_is_skipped():
+    t, u, y = _record(SEGMENTS)
+    u[segment_span(t=t, start=SEGMENTS[3].start, end=SEGMENTS[3].end)] = 0.0
+    result = identify_frequency(t=t, u=u, y=y, segments=SEGMENTS)
+    assert 'applied input is constant' in dict(result.skipped)[3]
+
+
 def test_a_sine_above_nyquist_is_skipped():
     segments = _plan([20.0, 4000.0])
     t, u, y = _record(_plan([20.0, 50.0]))

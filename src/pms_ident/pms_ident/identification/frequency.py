@@ -354,10 +354,12 @@ def _point(t: np.ndarray, u: np.ndarray, y: np.ndarray, segment: Segment) -> Fre
         raise IdentificationError(
             f'sine segment {segment.index}: {frequency:.6g} rad/s is above the Nyquist '
             f'frequency {math.pi / sample_time:.6g} rad/s')
+    if np.ptp(u[span]) == 0.0:
+        raise IdentificationError(
+            f'sine segment {segment.index}: the applied input is constant; was the driver '
+            'disabled?')
     fit_in = fit_sine(t=t[span], x=u[span], frequency=frequency, reference=begin)
     fit_out = fit_sine(t=t[span], x=y[span], frequency=frequency, reference=begin)
-    if fit_in.amplitude == 0.0:
-        raise IdentificationError(f'sine segment {segment.index}: the applied input is constant')
     ratio = fit_out.phasor / fit_in.phasor
     gain = abs(ratio)
     return FrequencyPoint(

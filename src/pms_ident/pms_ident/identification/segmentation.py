@@ -290,7 +290,7 @@ def _sines(t: np.ndarray, u: np.ndarray, middle: np.ndarray, first: int, stop: i
         span = slice(*np.searchsorted(t, [start, end], side='right'))
         # crossings next to a hold are off by up to a sample: refine w on the samples
         frequency = _refine_frequency(middle[span], u[span], 2.0 * math.pi / period,
-                                      cycles=max(cycles, 1))
+                                      cycles=cycles)
         if from_hold:
             start = _phase_start(t, u, middle, first, stop, frequency)
         segment = _sine_segment(t, u, middle, start, end, frequency)

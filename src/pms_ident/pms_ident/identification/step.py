@@ -513,7 +513,6 @@ def _log_line(x: np.ndarray, gap: np.ndarray, rise: float, noise_std: float,
         value = np.log(gap / rise) + 0.5 * (noise_std / fitted_gap) ** 2
     slope = float(np.dot(slope_weights, value))
     intercept = float(np.dot(intercept_weights, value))
-    residual = value - intercept - slope * x
     # ln scatters more near the floor: its variance is noise^2 / gap^2, scaled up by the
     # reduced chi^2 of the weighted line when a line does not fit (a second-order plant
     # bends the log curve); noise-free data leave only the misfit, sample by sample (HC1)
@@ -524,7 +523,7 @@ def _log_line(x: np.ndarray, gap: np.ndarray, rise: float, noise_std: float,
         chi2 = float(chi2[0]) / (x.size - 2) if chi2.size and x.size > 2 else 1.0
         variance = variance * max(chi2, 1.0)
     else:
-        variance = residual ** 2 * x.size / max(x.size - 2, 1)
+        variance = (value - intercept - slope * x) ** 2 * x.size / max(x.size - 2, 1)
     slope_var = np.dot(slope_weights ** 2, variance)
     intercept_var = np.dot(intercept_weights ** 2, variance)
     # y_ss enters every ln term: d ln(y_ss - y_i) / d y_ss - d ln(y_ss - y0) / d y_ss,
