@@ -55,6 +55,8 @@ from typing import Any, Iterable
 
 import numpy as np
 
+from pms_ident.errors import PmsIdentError
+
 __all__ = ['SEGMENTS_TOPIC', 'FORMAT', 'VERSION', 'KINDS', 'EVENTS', 'SegmentFormatError',
            'Segment', 'SegmentMark', 'encode_mark', 'decode_mark', 'segments_from_marks']
 
@@ -73,7 +75,7 @@ _FLOAT_FIELDS = ('start', 'end', 'amplitude', 'offset', 'frequency')
 _INT_FIELDS = ('index', 'settle_cycles', 'measured_cycles')
 
 
-class SegmentFormatError(ValueError):
+class SegmentFormatError(PmsIdentError, ValueError):
     """A segment or a segment mark is malformed; the message names the field."""
 
 

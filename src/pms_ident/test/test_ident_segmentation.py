@@ -6,6 +6,7 @@ import time
 import numpy as np
 import pytest
 
+from pms_ident.errors import PmsIdentError
 from pms_ident.identification import (
     IdentificationError, check_recording, detect_segments, find_segments, identify_frequency,
     identify_steps, segment_span, simulate_first_order, validate_model)
@@ -144,6 +145,11 @@ def test_segment_span_tolerates_rounded_mark_times():
     t = 1700000000.0 + DT * np.arange(100)
     span = segment_span(t=t, start=t[10] + 1e-7, end=t[20] - 1e-7)
     assert (span.start, span.stop) == (11, 21)
+
+
+def test_identification_errors_are_package_errors_and_value_errors():
+    assert issubclass(IdentificationError, PmsIdentError)
+    assert issubclass(IdentificationError, ValueError)
 
 
 @pytest.mark.parametrize('u, message', [

@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from pms_ident.errors import PmsIdentError
 from pms_ident.segments import (
     FORMAT, SEGMENTS_TOPIC, Segment, SegmentFormatError, SegmentMark, decode_mark,
     encode_mark, segments_from_marks)
@@ -86,6 +87,11 @@ def test_decode_rejects_missing_keys_by_name():
     del data['segment']['kind'], data['segment']['end']
     with pytest.raises(SegmentFormatError, match='segment lacks kind, end'):
         decode_mark(json.dumps(data))
+
+
+def test_format_errors_are_package_errors_and_value_errors():
+    assert issubclass(SegmentFormatError, PmsIdentError)
+    assert issubclass(SegmentFormatError, ValueError)
 
 
 def test_decode_rejects_bytes():
