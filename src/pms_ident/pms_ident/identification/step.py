@@ -278,7 +278,9 @@ def identify_step(*, t: np.ndarray, u: np.ndarray, y: np.ndarray, segment: Segme
     floor_fraction : float
         See ``n_sigma`` (it alone decides on noise-free data).
     fit_delay : bool
-        Fit a dead time in the nonlinear refinement.
+        Fit a dead time in the nonlinear refinement. Its bound at 0 makes the fit
+        one-sided, which biases tau slightly low for a plant with no dead time at all;
+        a real rig always has some (computation delay, the current loop's fast pole).
 
     Raises
     ------
