@@ -1,0 +1,197 @@
+"""Driver speed, measured against the bare rclpy floor in the same run (not a test).
+
+Prints, each as the median of ``--runs`` runs:
+- the floor: round trips per second of a bare rclpy ping-pong between two processes
+  (SingleThreadedExecutor and EventsExecutor);
+- lockstep steps per second of the driver (1 kHz, ideal preset) answered by one process,
+  its real-time factor, and its ratio to the floor;
+- realtime tick jitter at 500 Hz and 1 kHz from the joint_states stamps (p50/p99/max of
+  |interval - period|) and the driver's overrun count.
+
+Run: ``.venv/bin/python benchmarks/bench_driver.py`` after ``make setup``.
+"""
+
+import argparse
+import os
+import statistics
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+ECHO = r"""
+import sys, rclpy
+from rclpy.node import Node
+from std_msgs.msg import Float64
+from pms_driver import interface
+rclpy.init()
+node = Node('echo')
+pub = node.create_publisher(Float64, 'pong', interface.COMMAND_QOS)
+node.create_subscription(Float64, 'ping', pub.publish, interface.COMMAND_QOS)
+print('ready', flush=True)
+if sys.argv[1] == 'events':
+    from rclpy.experimental import EventsExecutor
+    executor = EventsExecutor()
+else:
+    executor = rclpy.executors.SingleThreadedExecutor()
+executor.add_node(node)
+try:
+    while rclpy.ok():
+        executor.spin_once(timeout_sec=0.1)
+except KeyboardInterrupt:
+    pass
+"""
+
+
+def _env(domain):
+    return {**os.environ, 'ROS_DOMAIN_ID': str(domain), 'ROS_AUTOMATIC_DISCOVERY_RANGE':
+            'LOCALHOST', 'AMENT_PREFIX_PATH': os.environ.get('AMENT_PREFIX_PATH',
+                                                             os.path.abspath('.venv'))}
+
+
+def _stop(process):
+    process.send_signal(2)
+    try:
+        process.wait(timeout=10)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        process.wait()
+
+
+def _probe(domain, executor_kind):
+    import rclpy
+    context = rclpy.context.Context()
+    rclpy.init(context=context, domain_id=domain)
+    node = rclpy.create_node('bench_probe', context=context)
+    if executor_kind == 'events':
+        from rclpy.experimental import EventsExecutor
+        executor = EventsExecutor(context=context)
+    else:
+        executor = rclpy.executors.SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    return rclpy, context, node, executor
+
+
+def ping_pong(domain, executor_kind, count):
+    """Round trips per second between this process and an echo process."""
+    from std_msgs.msg import Float64
+    from pms_driver import interface
+    echo = subprocess.Popen([sys.executable, '-c', ECHO, executor_kind], env=_env(domain),
+                            stdout=subprocess.PIPE, text=True)
+    try:
+        assert echo.stdout.readline().strip() == 'ready'
+        rclpy, context, node, executor = _probe(domain, executor_kind)
+        pub = node.create_publisher(Float64, 'ping', interface.COMMAND_QOS)
+        received = [0]
+
+        def on_pong(_msg):
+            received[0] += 1
+            if received[0] < count:
+                pub.publish(Float64(data=1.0))
+
+        node.create_subscription(Float64, 'pong', on_pong, interface.COMMAND_QOS)
+        while pub.get_subscription_count() < 1 or node.count_publishers('pong') < 1:
+            executor.spin_once(timeout_sec=0.01)
+        start = time.perf_counter()
+        pub.publish(Float64(data=1.0))
+        while received[0] < count:
+            executor.spin_once(timeout_sec=1.0)
+        rate = count / (time.perf_counter() - start)
+        node.destroy_node()
+        rclpy.shutdown(context=context)
+        return rate
+    finally:
+        _stop(echo)
+
+
+def _driver(domain, params):
+    from pms_driver.processes import executable_path, ros_arguments
+    return subprocess.Popen([str(executable_path('pms_driver', 'driver')),
+                             *ros_arguments(parameters=params)], env=_env(domain),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+
+def lockstep_rate(domain, count):
+    """Lockstep steps per second at 1 kHz with this process answering every sample."""
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64
+    from pms_driver import interface
+    driver = _driver(domain, {'time_mode': 'lockstep', 'preset': 'ideal', 'rate_hz': 1000.0})
+    try:
+        rclpy, context, node, executor = _probe(domain, 'events')
+        pub = node.create_publisher(Float64, interface.VOLTAGE_COMMAND, interface.COMMAND_QOS)
+        stamps = []
+
+        def on_sample(_msg):
+            stamps.append(time.perf_counter())
+            pub.publish(Float64(data=1.0))
+
+        node.create_subscription(JointState, interface.JOINT_STATES, on_sample,
+                                 interface.SAMPLE_QOS)
+        while len(stamps) < count:
+            executor.spin_once(timeout_sec=1.0)
+        rate = (count - 101) / (stamps[-1] - stamps[100])
+        node.destroy_node()
+        rclpy.shutdown(context=context)
+        return rate
+    finally:
+        _stop(driver)
+
+
+def realtime_jitter(domain, rate_hz, seconds):
+    """|stamp interval - period| percentiles [us] of the realtime driver at rate_hz."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from sensor_msgs.msg import JointState
+    from pms_driver import interface
+    driver = _driver(domain, {'time_mode': 'realtime', 'rate_hz': float(rate_hz)})
+    try:
+        rclpy, context, node, executor = _probe(domain, 'events')
+        stamps, overruns = [], ['0']
+
+        def on_sample(msg):
+            stamps.append(msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9)
+
+        def on_diagnostics(msg):
+            values = {kv.key: kv.value for kv in msg.status[0].values}
+            overruns[0] = values.get('overruns', '?')
+
+        node.create_subscription(JointState, interface.JOINT_STATES, on_sample,
+                                 interface.SAMPLE_QOS)
+        node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 10)
+        needed = int(seconds * rate_hz)
+        while len(stamps) < needed:
+            executor.spin_once(timeout_sec=1.0)
+        deviation = np.abs(np.diff(stamps[rate_hz // 10:]) - 1.0 / rate_hz) * 1e6
+        node.destroy_node()
+        rclpy.shutdown(context=context)
+        return np.percentile(deviation, 50), np.percentile(deviation, 99), deviation.max(), \
+            overruns[0]
+    finally:
+        _stop(driver)
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--runs', type=int, default=3)
+    parser.add_argument('--domain', type=int, default=230)
+    args = parser.parse_args()
+    floors = {kind: statistics.median(ping_pong(args.domain, kind, 5000)
+                                      for _ in range(args.runs))
+              for kind in ('single', 'events')}
+    lockstep = statistics.median(lockstep_rate(args.domain, 5000) for _ in range(args.runs))
+    print(f'floor: bare ping-pong {floors["single"]:.0f} round trips/s (SingleThreaded), '
+          f'{floors["events"]:.0f} /s (EventsExecutor); '
+          f'events/single = {floors["events"] / floors["single"]:.2f}')
+    print(f'lockstep 1 kHz: {lockstep:.0f} steps/s = real-time factor {lockstep / 1000:.2f}; '
+          f'ratio to the EventsExecutor floor {lockstep / floors["events"]:.2f}')
+    for rate in (500, 1000):
+        runs = [realtime_jitter(args.domain, rate, 5.0) for _ in range(args.runs)]
+        p50, p99, worst = (statistics.median(r[i] for r in runs) for i in range(3))
+        print(f'realtime {rate} Hz: |interval - period| p50 {p50:.0f} us, p99 {p99:.0f} us, '
+              f'max {worst:.0f} us (median of {args.runs} runs); overruns per run: '
+              f'{", ".join(r[3] for r in runs)}')
+
+
+if __name__ == '__main__':
+    main()
