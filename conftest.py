@@ -4,9 +4,7 @@ Each test that touches DDS gets a ROS_DOMAIN_ID no other test on this machine ho
 same time (a lock file per domain), and discovery stays on localhost.
 """
 
-import fcntl
 import os
-import tempfile
 from pathlib import Path
 
 import pytest
@@ -22,19 +20,10 @@ if 'AMENT_PREFIX_PATH' not in os.environ:
 @pytest.fixture
 def ros_domain():
     """A ROS_DOMAIN_ID (1..100) held exclusively by this test while it runs."""
-    for domain in range(1, 101):
-        handle = open(Path(tempfile.gettempdir()) / f'pms-ros-domain-{domain}.lock', 'w')
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            handle.close()
-            continue
-        try:
-            yield domain
-        finally:
-            handle.close()
-        return
-    pytest.fail('no free ROS domain id between 1 and 100')
+    from pms_driver.processes import reserve_domain
+
+    with reserve_domain() as domain:
+        yield domain
 
 
 @pytest.fixture

@@ -7,13 +7,16 @@ SIGKILL after a timeout. Used by the lab orchestration and by the system tests.
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import os
 import signal
 import subprocess
+import tempfile
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-__all__ = ['executable_path', 'ros_arguments', 'NodeProcess']
+__all__ = ['executable_path', 'ros_arguments', 'reserve_domain', 'NodeProcess']
 
 
 def executable_path(package: str, executable: str) -> Path:
@@ -36,6 +39,34 @@ def executable_path(package: str, executable: str) -> Path:
         raise FileNotFoundError(f'package {package!r} has no executable {executable!r} '
                                 f'at {path}')
     return path
+
+
+@contextlib.contextmanager
+def reserve_domain(*, first: int = 1, last: int = 100):
+    """Hold a ROS_DOMAIN_ID in [first, last] that no other holder on this machine has.
+
+    Each domain has a lock file in the temporary directory; the lock is released when the
+    context ends (or the process dies), so concurrent test runs and lab runs never share a
+    domain.
+
+    Yields
+    ------
+    int
+        The domain id.
+    """
+    for domain in range(first, last + 1):
+        handle = open(Path(tempfile.gettempdir()) / f'pms-ros-domain-{domain}.lock', 'w')
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            handle.close()
+            continue
+        try:
+            yield domain
+        finally:
+            handle.close()
+        return
+    raise RuntimeError(f'no free ROS domain id between {first} and {last}')
 
 
 def _parameter_text(value: Any) -> str:
