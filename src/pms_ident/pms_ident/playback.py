@@ -1,0 +1,358 @@
+"""Timing of bag playback, without ROS: when each message and each /clock tick is due.
+
+A bag is played on its *bag time*, the log (receive) time of its messages [ns since the
+epoch]. :class:`PlaybackClock` maps bag time to a monotonic time at a rate, and can pause,
+resume and change rate without a jump in bag time (like rosbag2's ``TimeControllerClock``).
+:class:`Playback` walks the messages in log-time order and hands each one to a
+:class:`Sink` when the monotonic clock reaches its instant: a message whose log time is
+``dt`` after the first one goes out ``dt / rate`` after the start (the call of
+:meth:`Playback.run`), so the recorded spacing is kept. A message that is late (the sink was
+slow) goes out at once; none is skipped. The ``/clock`` it reports is the bag time: at a
+fixed wall-clock rate (``clock_rate_hz``, also while paused, frozen), and/or just before
+each message with that message's log time.
+
+``pms_ident player`` runs :meth:`Playback.run` in its own thread and calls
+:meth:`~Playback.pause`, :meth:`~Playback.resume` and :meth:`~Playback.set_rate` from its
+service and parameter callbacks.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import threading
+import time
+from collections.abc import Callable, Iterable
+from typing import Protocol
+
+from pms_ident.bag.storage import BagMessage
+
+__all__ = ['MAX_RATE', 'MAX_CLOCK_RATE_HZ', 'PlaybackOptions', 'check_rate', 'PlaybackClock',
+           'Sink', 'Timeline', 'MonotonicTimeline', 'Playback']
+
+#: Highest playback rate accepted [1].
+MAX_RATE = 1000.0
+#: Highest /clock publication rate accepted [Hz].
+MAX_CLOCK_RATE_HZ = 10_000.0
+
+
+@dataclasses.dataclass(frozen=True)
+class PlaybackOptions:
+    """How a bag is played.
+
+    Parameters
+    ----------
+    rate : float
+        Bag seconds per wall-clock second [1]; 2.0 plays twice as fast.
+    start_offset_ns : int
+        Bag time skipped at the start of each pass, from the bag's first log time [ns].
+    loop : bool
+        Play again from the start (and the offset) after the last message.
+    clock_rate_hz : float
+        Publish the bag time this often [Hz] of wall-clock time; 0 for none.
+    clock_per_message : bool
+        Publish each message's log time as the clock just before the message.
+    start_paused : bool
+        Wait for :meth:`Playback.resume` before the first message.
+    """
+
+    rate: float = 1.0
+    start_offset_ns: int = 0
+    loop: bool = False
+    clock_rate_hz: float = 0.0
+    clock_per_message: bool = False
+    start_paused: bool = False
+
+    def validate(self) -> None:
+        """Refuse inconsistent options.
+
+        Raises
+        ------
+        ValueError
+            The rate is not in (0, MAX_RATE], the offset is negative, or the clock rate is
+            not in [0, MAX_CLOCK_RATE_HZ]; the message names the option.
+        """
+        check_rate(self.rate)
+        if not (isinstance(self.start_offset_ns, int) and self.start_offset_ns >= 0):
+            raise ValueError(f'start_offset must be >= 0 s, got {self.start_offset_ns} ns')
+        if not (math.isfinite(self.clock_rate_hz)
+                and 0.0 <= self.clock_rate_hz <= MAX_CLOCK_RATE_HZ):
+            raise ValueError(f'clock must be 0 (off) or a rate up to {MAX_CLOCK_RATE_HZ:g} Hz, '
+                             f'got {self.clock_rate_hz}')
+
+
+def check_rate(rate: float) -> None:
+    """Raise ValueError unless ``rate`` is a playback rate in (0, MAX_RATE] [1]."""
+    if not (math.isfinite(rate) and 0.0 < rate <= MAX_RATE):
+        raise ValueError(f'rate must be > 0 and <= {MAX_RATE:g}, got {rate}')
+
+
+class PlaybackClock:
+    """Bag time as a function of monotonic time: ``bag = anchor + (now - since) * rate``.
+
+    Parameters
+    ----------
+    start_ns : int
+        Bag time at ``now_ns`` [ns since the epoch].
+    now_ns : int
+        The monotonic time it starts at [ns].
+    rate : float
+        Bag seconds per monotonic second [1].
+    paused : bool
+        Start with the bag time standing still.
+
+    Examples
+    --------
+    >>> clock = PlaybackClock(start_ns=1_000, now_ns=0, rate=2.0)
+    >>> clock.bag_time(500), clock.due(2_000)
+    (2000, 500)
+    """
+
+    def __init__(self, *, start_ns: int, now_ns: int, rate: float = 1.0,
+                 paused: bool = False) -> None:
+        check_rate(rate)
+        self._anchor = start_ns
+        self._since = now_ns
+        self._rate = rate
+        self._paused = paused
+
+    @property
+    def rate(self) -> float:
+        """Bag seconds per monotonic second [1]."""
+        return self._rate
+
+    @property
+    def paused(self) -> bool:
+        """True while the bag time stands still."""
+        return self._paused
+
+    def bag_time(self, now_ns: int) -> int:
+        """Return the bag time [ns] at monotonic time ``now_ns`` [ns]."""
+        if self._paused:
+            return self._anchor
+        return self._anchor + round((now_ns - self._since) * self._rate)
+
+    def due(self, bag_ns: int) -> int | None:
+        """Return the monotonic time [ns] at which the bag time reaches ``bag_ns``.
+
+        Returns
+        -------
+        int or None
+            None while paused (never, until resumed).
+        """
+        if self._paused:
+            return None
+        return self._since + math.ceil((bag_ns - self._anchor) / self._rate)
+
+    def pause(self, now_ns: int) -> None:
+        """Stop the bag time at its value at ``now_ns``; pausing twice does nothing."""
+        if not self._paused:
+            self._anchor = self.bag_time(now_ns)
+            self._paused = True
+
+    def resume(self, now_ns: int) -> None:
+        """Let the bag time run on from where it stopped, from ``now_ns``."""
+        if self._paused:
+            self._since = now_ns
+            self._paused = False
+
+    def set_rate(self, rate: float, now_ns: int) -> None:
+        """Change the rate from ``now_ns`` on, without a jump in bag time.
+
+        Raises
+        ------
+        ValueError
+            ``rate`` is not in (0, MAX_RATE].
+        """
+        check_rate(rate)
+        self._anchor = self.bag_time(now_ns)
+        self._since = now_ns
+        self._rate = rate
+
+    def jump(self, bag_ns: int, now_ns: int) -> None:
+        """Set the bag time to ``bag_ns`` at ``now_ns`` (a new pass of a loop)."""
+        self._anchor = bag_ns
+        self._since = now_ns
+
+
+class Sink(Protocol):
+    """Where a playback sends messages and clock values."""
+
+    def publish(self, message: BagMessage) -> None:
+        """Send one message (its serialized data on its topic)."""
+
+    def publish_clock(self, bag_ns: int) -> None:
+        """Send the bag time [ns since the epoch] as the clock."""
+
+
+class Timeline(Protocol):
+    """Monotonic time and waiting, replaceable by a simulated one in tests."""
+
+    def now_ns(self) -> int:
+        """Return the monotonic time [ns]."""
+
+    def wait(self, condition: threading.Condition, timeout_ns: int | None) -> None:
+        """Wait on ``condition`` (held by the caller) for a notification or the timeout."""
+
+
+class MonotonicTimeline:
+    """The real :class:`Timeline`: ``time.monotonic_ns`` and ``Condition.wait``."""
+
+    def now_ns(self) -> int:
+        """Return ``time.monotonic_ns()``."""
+        return time.monotonic_ns()
+
+    def wait(self, condition: threading.Condition, timeout_ns: int | None) -> None:
+        """Wait on ``condition`` for at most ``timeout_ns`` [ns] (forever if None)."""
+        condition.wait(None if timeout_ns is None else timeout_ns * 1e-9)
+
+
+class Playback:
+    """Play messages in log-time order with their recorded timing.
+
+    Parameters
+    ----------
+    messages : callable
+        Returns a fresh iterable of the messages in log-time order (called once per pass).
+    start_ns : int
+        The bag's first log time [ns since the epoch]; playback starts at
+        ``start_ns + options.start_offset_ns``.
+    sink : Sink
+        Receives the messages and clock values.
+    options : PlaybackOptions
+        Rate, offset, loop, clock and pause options.
+    timeline : Timeline, optional
+        Monotonic time and waiting; :class:`MonotonicTimeline` if omitted.
+
+    Raises
+    ------
+    ValueError
+        The options are invalid.
+
+    Examples
+    --------
+    >>> playback = Playback(lambda: bag.messages(), start_ns=bag.info.start_ns,
+    ...                     sink=sink, options=PlaybackOptions(rate=2.0))  # doctest: +SKIP
+    >>> threading.Thread(target=playback.run).start()                      # doctest: +SKIP
+    """
+
+    def __init__(self, messages: Callable[[], Iterable[BagMessage]], *, start_ns: int,
+                 sink: Sink, options: PlaybackOptions,
+                 timeline: Timeline | None = None) -> None:
+        options.validate()
+        self._messages = messages
+        self._start_ns = start_ns + options.start_offset_ns
+        self._sink = sink
+        self._options = options
+        self._timeline = timeline or MonotonicTimeline()
+        self._condition = threading.Condition()
+        self._stopped = False
+        # anchored again when run() starts
+        self._clock = PlaybackClock(start_ns=self._start_ns, now_ns=self._timeline.now_ns(),
+                                    rate=options.rate, paused=options.start_paused)
+        self._clock_period_ns = (round(1e9 / options.clock_rate_hz)
+                                 if options.clock_rate_hz > 0.0 else 0)
+        self._next_tick_ns = 0
+        self.published = 0
+        self.passes = 0
+
+    @property
+    def paused(self) -> bool:
+        """True while paused."""
+        with self._condition:
+            return self._clock.paused
+
+    def pause(self) -> bool:
+        """Pause; return False if it was paused already."""
+        return self._set_paused(True)
+
+    def resume(self) -> bool:
+        """Resume; return False if it was not paused."""
+        return self._set_paused(False)
+
+    def toggle_paused(self) -> bool:
+        """Pause if playing, resume if paused; return True if now paused."""
+        with self._condition:
+            paused = not self._clock.paused
+            self._set_paused(paused)
+            return paused
+
+    def set_rate(self, rate: float) -> None:
+        """Play at ``rate`` [1] from now on.
+
+        Raises
+        ------
+        ValueError
+            ``rate`` is not in (0, MAX_RATE].
+        """
+        with self._condition:
+            self._clock.set_rate(rate, self._timeline.now_ns())
+            self._condition.notify_all()
+
+    def stop(self) -> None:
+        """Make :meth:`run` return as soon as possible (from any thread)."""
+        with self._condition:
+            self._stopped = True
+            self._condition.notify_all()
+
+    def run(self) -> bool:
+        """Play until the last message (of the last pass, without loop) or :meth:`stop`.
+
+        Returns
+        -------
+        bool
+            True if the playback ended by itself, False if it was stopped.
+        """
+        with self._condition:
+            now = self._timeline.now_ns()
+            self._next_tick_ns = now
+            self._clock.jump(self._start_ns, now)
+        while True:
+            self.passes += 1
+            for message in self._messages():
+                if message.log_time_ns < self._start_ns:
+                    continue
+                if not self._wait_until(message.log_time_ns):
+                    return False
+                if self._options.clock_per_message:
+                    self._sink.publish_clock(message.log_time_ns)
+                self._sink.publish(message)
+                self.published += 1
+            if not self._options.loop:
+                return True
+            with self._condition:
+                if self._stopped:
+                    return False
+                self._clock.jump(self._start_ns, self._timeline.now_ns())
+
+    def _set_paused(self, paused: bool) -> bool:
+        with self._condition:
+            if self._clock.paused == paused:
+                return False
+            now = self._timeline.now_ns()
+            if paused:
+                self._clock.pause(now)
+            else:
+                self._clock.resume(now)
+            self._condition.notify_all()
+            return True
+
+    def _wait_until(self, bag_ns: int) -> bool:
+        """Wait until the bag time reaches ``bag_ns``, ticking the clock; False if stopped."""
+        with self._condition:
+            while not self._stopped:
+                now = self._timeline.now_ns()
+                if self._clock_period_ns and now >= self._next_tick_ns:
+                    self._sink.publish_clock(self._clock.bag_time(now))
+                    self._next_tick_ns += self._clock_period_ns
+                    if self._next_tick_ns <= now:  # late: skip the missed ticks, no burst
+                        self._next_tick_ns = now + self._clock_period_ns
+                    continue
+                due = self._clock.due(bag_ns)
+                if due is not None and now >= due:
+                    return True
+                deadlines = [t for t in (due, self._next_tick_ns if self._clock_period_ns
+                                         else None) if t is not None]
+                self._timeline.wait(self._condition,
+                                    min(deadlines) - now if deadlines else None)
+            return False

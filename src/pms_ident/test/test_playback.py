@@ -1,0 +1,249 @@
+"""Playback timing (pms_ident.playback) on a simulated monotonic clock: no ROS, no sleeps."""
+
+import threading
+
+import pytest
+
+from pms_ident.bag import BagMessage
+from pms_ident.playback import Playback, PlaybackClock, PlaybackOptions
+
+MS = 1_000_000  # [ns]
+# First log time of the simulated bag [ns since the epoch].
+T0 = 1_700_000_000_000_000_000
+
+
+class FakeTimeline:
+    """Monotonic time that jumps straight to each deadline a wait asks for."""
+
+    def __init__(self):
+        self.now = 0
+        self.when_blocked = None  # called when the playback would wait forever
+
+    def now_ns(self):
+        return self.now
+
+    def wait(self, condition, timeout_ns):
+        if timeout_ns is None:
+            assert self.when_blocked is not None, 'playback would wait forever'
+            hook, self.when_blocked = self.when_blocked, None
+            hook()
+        else:
+            assert timeout_ns > 0
+            self.now += timeout_ns
+
+
+class RecordingSink:
+    """Keeps (monotonic time, kind, value) of everything published."""
+
+    def __init__(self, timeline, *, on_message=None, cost_ns=0):
+        self.timeline = timeline
+        self.events = []
+        self._on_message = on_message
+        self._cost_ns = cost_ns
+
+    def publish(self, message):
+        self.events.append((self.timeline.now, 'message', message))
+        self.timeline.now += self._cost_ns
+        if self._on_message is not None:
+            self._on_message(len(self.messages))
+
+    def publish_clock(self, bag_ns):
+        self.events.append((self.timeline.now, 'clock', bag_ns))
+
+    @property
+    def messages(self):
+        return [(t, m) for t, kind, m in self.events if kind == 'message']
+
+    @property
+    def clocks(self):
+        return [(t, v) for t, kind, v in self.events if kind == 'clock']
+
+
+def bag(offsets_ms, topic='/joint_states'):
+    """Messages at T0 + offset [ms], with their index as payload."""
+    return [BagMessage(topic, bytes([k]), T0 + round(dt * MS), T0 + round(dt * MS) - 1)
+            for k, dt in enumerate(offsets_ms)]
+
+
+def play(messages, timeline=None, **options):
+    timeline = timeline or FakeTimeline()
+    sink = RecordingSink(timeline)
+    playback = Playback(lambda: iter(messages), start_ns=messages[0].log_time_ns, sink=sink,
+                        options=PlaybackOptions(**options), timeline=timeline)
+    return playback, sink
+
+
+@pytest.mark.parametrize('rate', [1.0, 2.0, 0.25], ids=['rate1', 'rate2', 'rate0.25'])
+def test_messages_keep_their_recorded_spacing_divided_by_the_rate(rate):
+    messages = bag([0.0, 1.0, 2.5, 2.5, 10.0, 1000.0])
+    playback, sink = play(messages, rate=rate)
+    assert playback.run() is True
+    assert [m for _, m in sink.messages] == messages
+    expected = [round((m.log_time_ns - T0) / rate) for m in messages]
+    assert [t for t, _ in sink.messages] == pytest.approx(expected, abs=1)
+    assert sink.clocks == []
+
+
+def test_start_offset_skips_the_start_and_starts_the_clock_there():
+    messages = bag([0.0, 4.0, 5.0, 7.0])
+    playback, sink = play(messages, start_offset_ns=5 * MS, clock_per_message=True)
+    playback.run()
+    assert [m for _, m in sink.messages] == messages[2:]
+    assert [t for t, _ in sink.messages] == [0, 2 * MS]
+
+
+def test_clock_per_message_reports_each_log_time_just_before_its_message():
+    messages = bag([0.0, 1.0, 3.0])
+    playback, sink = play(messages, clock_per_message=True)
+    playback.run()
+    kinds = [kind for _, kind, _ in sink.events]
+    assert kinds == ['clock', 'message'] * 3
+    assert [v for _, v in sink.clocks] == [m.log_time_ns for m in messages]
+
+
+def test_periodic_clock_reports_the_bag_time_at_its_wall_clock_rate():
+    messages = bag([0.0, 25.0, 50.0])
+    playback, sink = play(messages, rate=2.0, clock_rate_hz=1000.0)  # a tick every 1 ms
+    playback.run()
+    times = [t for t, _ in sink.clocks]
+    assert times == [k * MS for k in range(26)]  # 50 ms of bag at rate 2: 25 ms of wall time
+    assert [v for _, v in sink.clocks] == [T0 + 2 * t for t in times]
+
+
+def test_start_paused_waits_for_resume_and_the_clock_stands_still_meanwhile():
+    timeline = FakeTimeline()
+    messages = bag([0.0, 3.0])
+    playback, sink = play(messages, timeline, start_paused=True, clock_rate_hz=1000.0)
+    ticks = []
+
+    def publish_clock(bag_ns):
+        ticks.append((timeline.now, bag_ns))
+        if len(ticks) == 5:
+            playback.resume()
+
+    sink.publish_clock = publish_clock
+    playback.run()
+    # four frozen ticks at 0..3 ms, resumed during the fifth (4 ms)
+    assert [v for _, v in ticks[:5]] == [T0] * 5
+    assert [t for t, _ in sink.messages] == [4 * MS, 7 * MS]
+    assert all(v == T0 + t - 4 * MS for t, v in ticks[5:])
+
+
+def test_pause_and_resume_shift_the_rest_by_the_pause():
+    timeline = FakeTimeline()
+    messages = bag([0.0, 1.0, 2.0, 3.0])
+    sink = RecordingSink(timeline)
+    playback = Playback(lambda: iter(messages), start_ns=T0, sink=sink,
+                        options=PlaybackOptions(), timeline=timeline)
+
+    def on_message(count):
+        if count == 2:
+            assert playback.pause() and not playback.pause()
+            assert playback.paused
+
+            def resume_later():
+                timeline.now += 100 * MS
+                assert playback.resume() and not playback.resume()
+
+            timeline.when_blocked = resume_later
+
+    sink._on_message = on_message
+    playback.run()
+    assert [t for t, _ in sink.messages] == [0, MS, 102 * MS, 103 * MS]
+
+
+def test_toggle_paused_returns_the_new_state():
+    playback, _ = play(bag([0.0]))
+    assert playback.toggle_paused() is True
+    assert playback.toggle_paused() is False
+
+
+def test_rate_change_keeps_the_bag_time_continuous():
+    timeline = FakeTimeline()
+    messages = bag([0.0, 10.0, 20.0, 30.0])
+    playback, sink = play(messages, timeline)
+    sink._on_message = lambda count: playback.set_rate(2.0) if count == 2 else None
+    playback.run()
+    assert [t for t, _ in sink.messages] == [0, 10 * MS, 15 * MS, 20 * MS]
+
+
+def test_loop_plays_again_from_the_offset_until_stopped():
+    timeline = FakeTimeline()
+    messages = bag([0.0, 1.0, 2.0])
+    playback, sink = play(messages, timeline, loop=True, start_offset_ns=MS)
+    sink._on_message = lambda count: playback.stop() if count == 5 else None
+    assert playback.run() is False
+    assert [m.data[0] for _, m in sink.messages] == [1, 2, 1, 2, 1]
+    assert [t for t, _ in sink.messages] == [0, MS, MS, 2 * MS, 2 * MS]
+    assert playback.passes == 3
+
+
+def test_a_slow_sink_delays_but_never_drops_and_the_clock_does_not_burst():
+    timeline = FakeTimeline()
+    messages = bag([0.0, 0.1, 0.2, 0.3, 0.4])
+    sink = RecordingSink(timeline, cost_ns=5 * MS)  # each publish takes 5 ms
+    playback = Playback(lambda: iter(messages), start_ns=T0, sink=sink,
+                        options=PlaybackOptions(clock_rate_hz=1000.0), timeline=timeline)
+    playback.run()
+    assert [m for _, m in sink.messages] == messages
+    assert [t for t, _ in sink.messages] == [0, 5 * MS, 10 * MS, 15 * MS, 20 * MS]
+    # one tick after each late publish, not the five a 1 kHz clock missed meanwhile
+    assert len(sink.clocks) == len(messages)
+
+
+def test_an_empty_bag_ends_at_once():
+    timeline = FakeTimeline()
+    sink = RecordingSink(timeline)
+    playback = Playback(lambda: iter(()), start_ns=T0, sink=sink, options=PlaybackOptions(),
+                        timeline=timeline)
+    assert playback.run() is True
+    assert sink.events == [] and playback.published == 0
+
+
+def test_stop_from_another_thread_ends_a_paused_playback():
+    messages = bag([0.0])
+    sink = RecordingSink(FakeTimeline())
+    playback = Playback(lambda: iter(messages), start_ns=T0, sink=sink,
+                        options=PlaybackOptions(start_paused=True))
+    result = []
+    thread = threading.Thread(target=lambda: result.append(playback.run()))
+    thread.start()
+    playback.stop()
+    thread.join(timeout=10.0)
+    assert not thread.is_alive()
+    assert result == [False] and sink.events == []
+
+
+@pytest.mark.parametrize('options, words', [
+    ({'rate': 0.0}, 'rate'),
+    ({'rate': float('nan')}, 'rate'),
+    ({'rate': 1e4}, 'rate'),
+    ({'start_offset_ns': -1}, 'start_offset'),
+    ({'clock_rate_hz': -1.0}, 'clock'),
+    ({'clock_rate_hz': float('inf')}, 'clock'),
+], ids=['rate0', 'rate-nan', 'rate-huge', 'offset-negative', 'clock-negative', 'clock-inf'])
+def test_invalid_options_are_refused_with_the_option_named(options, words):
+    with pytest.raises(ValueError, match=words):
+        PlaybackOptions(**options).validate()
+
+
+def test_playback_clock_pause_freezes_and_due_is_unknown_while_paused():
+    clock = PlaybackClock(start_ns=T0, now_ns=0, rate=2.0)
+    assert clock.bag_time(MS) == T0 + 2 * MS
+    assert clock.due(T0 + 4 * MS) == 2 * MS
+    clock.pause(MS)
+    assert clock.paused and clock.bag_time(50 * MS) == T0 + 2 * MS
+    assert clock.due(T0 + 4 * MS) is None
+    clock.resume(10 * MS)
+    assert clock.due(T0 + 4 * MS) == 11 * MS
+    with pytest.raises(ValueError, match='rate'):
+        clock.set_rate(-1.0, 10 * MS)
+
+
+def test_timing_counts_from_run_not_from_construction():
+    timeline = FakeTimeline()
+    messages = bag([0.0, 2.0])
+    playback, sink = play(messages, timeline)
+    timeline.now = 50 * MS  # e.g. the player waited for subscribers
+    playback.run()
+    assert [t for t, _ in sink.messages] == [50 * MS, 52 * MS]
