@@ -1,0 +1,161 @@
+"""``ros2 run pms_ident experiment``: run an excitation program on the motor (handout Q5, Q8).
+
+Subscribes ``joint_states`` and answers *every* sample with one ``voltage_command``
+(std_msgs/Float64 [V]) computed from the sample's stamp by
+:class:`pms_ident.excitation.ProgramRunner`, so it runs unchanged against a realtime driver
+and a lockstep one (which waits for exactly one answer per sample), and under
+``use_sim_time``. Times count from the first sample received. Publishes the segment marks
+on ``experiment/segments`` (:mod:`pms_ident.segments`; :data:`SEGMENTS_QOS`), logs each
+segment as it starts, and exits with code 0 once the program is done, leaving 0 V.
+
+Ctrl-C / SIGTERM: the running segment gets an end mark with ``completed: false``, 0 V is
+published, and the node exits with code 130. (The node takes SIGINT and SIGTERM over from
+rclpy, whose handler would shut the context down before 0 V could be sent.)
+
+Parameters (read-only: a program is fixed once it runs): ``program_file`` (a YAML file, see
+:func:`pms_ident.excitation.load_program`; its values become the defaults of the program
+parameters, which ``-p`` still overrides) and the program parameters of
+:mod:`pms_ident.excitation` (``sequence``, ``initial_rest``, ``final_rest``, ``step.*``,
+``sine.*``, ``chirp.*``, ``prbs.*``). The defaults are the lab program
+(``config/lab_experiments.yaml``).
+"""
+
+from __future__ import annotations
+
+import signal
+
+import rclpy.signals
+from rclpy.duration import Duration
+from rclpy.exceptions import ParameterException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64, String
+
+from pms_driver import interface
+from pms_driver.node_tools import Param, ParameterBinding, StartupError, run_node
+from pms_ident.excitation import (
+    MAX_VOLTAGE, PARAMETER_DESCRIPTIONS, Program, ProgramError, ProgramRunner, describe,
+    load_program)
+from pms_ident.segments import SEGMENTS_TOPIC, SegmentMark, encode_mark
+
+__all__ = ['SEGMENTS_QOS', 'EXIT_INTERRUPTED', 'ExperimentNode', 'main']
+
+#: Segment marks: reliable, transient local, 1000 deep, so a recorder or identifier that
+#: joins late still gets every mark of a program of up to 500 segments.
+SEGMENTS_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                          history=HistoryPolicy.KEEP_LAST)
+#: Exit code of an experiment stopped by SIGINT or SIGTERM before it was done.
+EXIT_INTERRUPTED = 130
+#: Wall time to wait for the last command and marks to be acknowledged on exit [s].
+_FLUSH_TIMEOUT = 1.0
+
+_TIME = (0.0, 3600.0)
+_FREQUENCY = (1e-3, 1e5)
+_AMPLITUDE = (0.0, MAX_VOLTAGE)
+_OFFSET = (-MAX_VOLTAGE, MAX_VOLTAGE)
+#: Ranges shown by rqt_reconfigure and checked by rclpy; the program's own rules
+#: (cross-parameter ones too) are checked by Program.validate.
+_LIMITS = {
+    'initial_rest': _TIME, 'final_rest': _TIME, 'step.hold': _TIME, 'step.rest': _TIME,
+    'step.repeats': (1, 1000), 'sine.amplitude': _AMPLITUDE, 'sine.offset': _OFFSET,
+    'sine.start_frequency': _FREQUENCY, 'sine.stop_frequency': _FREQUENCY,
+    'sine.per_decade': (1, 100), 'sine.settle_cycles': (0, 1000),
+    'sine.measured_cycles': (1, 1000), 'sine.min_settle_time': _TIME,
+    'sine.min_measured_time': _TIME, 'sine.rest': _TIME, 'chirp.amplitude': _AMPLITUDE,
+    'chirp.offset': _OFFSET, 'chirp.start_frequency': _FREQUENCY,
+    'chirp.stop_frequency': _FREQUENCY, 'chirp.duration': _TIME, 'chirp.rest': _TIME,
+    'prbs.amplitude': _AMPLITUDE, 'prbs.offset': _OFFSET, 'prbs.bit_time': _TIME,
+    'prbs.order': (3, 12), 'prbs.periods': (1, 1000), 'prbs.rest': _TIME,
+}
+
+
+def program_params(program: Program) -> tuple[Param, ...]:
+    """Return the program parameters, with ``program``'s values as defaults."""
+    return tuple(Param(name, value, PARAMETER_DESCRIPTIONS[name], limits=_LIMITS.get(name),
+                       read_only=True)
+                 for name, value in program.to_parameters().items())
+
+
+class ExperimentNode(Node):
+    """Answers each joint_states sample with the program's command; publishes the marks."""
+
+    def __init__(self) -> None:
+        super().__init__('experiment')
+        self.exit_code: int | None = None
+        try:
+            source = ParameterBinding(self, (Param(
+                'program_file', '', 'YAML file of the program (a parameter file of this node '
+                'or a plain mapping); its values are the defaults of the program parameters',
+                read_only=True),))['program_file']
+            defaults = load_program(source) if source else Program()
+            self._params = ParameterBinding(self, program_params(defaults),
+                                            validate=Program.from_parameters)
+            program = Program.from_parameters(self._params.values)
+        except (ProgramError, ParameterException) as error:
+            raise StartupError(' '.join(str(error).split())) from None
+        self._runner = ProgramRunner(program)
+        self._command_pub = self.create_publisher(Float64, interface.VOLTAGE_COMMAND,
+                                                  interface.COMMAND_QOS)
+        self._marks_pub = self.create_publisher(String, SEGMENTS_TOPIC, SEGMENTS_QOS)
+        self.create_subscription(JointState, interface.JOINT_STATES, self._on_sample,
+                                 interface.SAMPLE_QOS)
+        self._last_command: float | None = None
+        rclpy.signals.uninstall_signal_handlers()
+        signal.signal(signal.SIGINT, self._on_signal)
+        signal.signal(signal.SIGTERM, self._on_signal)
+        self.get_logger().info(
+            f'program{" from " + source if source else ""}: {self._runner.count} segments, '
+            f'{program.duration:.4g} s planned ({", ".join(program.sequence)}); waiting for '
+            f'{interface.JOINT_STATES}')
+
+    def _on_sample(self, msg: JointState) -> None:
+        if self.exit_code is not None:
+            return
+        stamp = msg.header.stamp
+        step = self._runner.advance((stamp.sec * 1_000_000_000 + stamp.nanosec) * 1e-9)
+        self._publish_marks(step.marks)
+        if step.started is not None:
+            self.get_logger().info(
+                f'segment {step.started.index + 1} of {self._runner.count} at '
+                f'{step.started.start:.4f} s: {describe(self._runner.part)}')
+        self._publish_command(step.command)
+        if step.done:
+            self.get_logger().info(f'done: {self._runner.count} segments; holding 0 V')
+            self.exit_code = 0
+
+    def _on_signal(self, signum: int, _frame) -> None:
+        """Stop spinning; :meth:`on_exit` then sends 0 V while the context still works."""
+        if self.exit_code is None:
+            self.get_logger().warning(f'{signal.Signals(signum).name}: stopping the experiment')
+            self.exit_code = EXIT_INTERRUPTED
+
+    def _publish_marks(self, marks: tuple[SegmentMark, ...]) -> None:
+        for mark in marks:
+            self._marks_pub.publish(String(data=encode_mark(mark)))
+
+    def _publish_command(self, voltage: float) -> None:
+        self._command_pub.publish(Float64(data=voltage))
+        self._last_command = voltage
+
+    def on_exit(self) -> None:
+        """Leave 0 V: close an interrupted segment, send 0 V unless that was the last."""
+        if not self._runner.done:
+            segment = self._runner.position
+            self._publish_marks(self._runner.abort())
+            self.get_logger().warning(
+                f'interrupted in segment {segment + 1} of {self._runner.count}; 0 V')
+        if self._last_command != 0.0:
+            self._publish_command(0.0)
+        for publisher in (self._command_pub, self._marks_pub):
+            publisher.wait_for_all_acked(Duration(seconds=_FLUSH_TIMEOUT))
+
+
+def main(args: list[str] | None = None) -> int:
+    """Run the experiment node; return 0 when the program is done."""
+    return run_node(ExperimentNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
