@@ -1,0 +1,311 @@
+"""The node shared by ``velocity_controller`` and ``position_controller`` (SPEC §3).
+
+A :class:`ControllerNode` wraps one :class:`~pms_controllers.pid.Pid`. The two nodes differ
+only in their :class:`Loop` (node name, setpoint topic, units) and in :meth:`measure`, the
+measurement the law feeds back: the tachometer speed (velocity loop), or the encoder angle
+with the tachometer speed as its rate (position loop, the handout's
+``u = Kp (r - theta) - Kd w``).
+
+Timing
+------
+The node computes once per received ``joint_states`` sample and publishes one
+``voltage_command`` [V] answering it, so it runs unchanged with the driver in ``realtime``
+and in ``lockstep`` (where the driver waits for exactly this answer), and with
+``use_sim_time``: it never reads a clock, dt is the difference of consecutive sample stamps
+(integer nanoseconds, so wall-clock stamps lose no resolution). The first sample has no
+predecessor: its dt is the ``sample_period`` parameter (only the first integral increment
+i e dt depends on it, so a wrong hint costs one sample's worth of integral). A stamp older
+than the previous one (the driver restarted, a bag looped) resets the controller (integral
+and derivative history cleared, as at start-up) and uses ``sample_period`` again. A sample
+that does not carry a complete, finite reading is refused and NOT answered: holding the
+last voltage without a measurement would be unsafe, and the driver's watchdog drives 0 V
+after its ``command_timeout`` (in lockstep the driver steps on its ``lockstep_timeout``).
+
+Enable and disable
+------------------
+``enabled`` false answers the next sample with 0 V once and then stops commanding, so that
+another node (the experiment node, a second controller) can drive the motor; the driver's
+watchdog holds 0 V once nothing commands it. In lockstep the driver then steps on its
+``lockstep_timeout`` each sample (slow, but what disabling asks for). The law keeps being
+evaluated and ``~/state`` published (``enabled`` = 0) for plotting. ``enabled`` true starts
+bumplessly at the next sample from the voltage that sample reports as applied (its
+``effort``); starting the node enabled starts from a zero integral, so a ``setpoint``
+given at launch is a clean step.
+
+Setpoint
+--------
+The active setpoint r is the last one received from either the setpoint topic
+(std_msgs/Float64, [rad/s] or [rad]) or the ``setpoint`` parameter (start-up value and
+quick manual use; it does not follow the topic). A non-finite or out-of-range value is
+refused with a warning and r is kept. The subscription is reliable and volatile
+(``interface.COMMAND_QOS``), compatible with every reliable publisher, volatile or
+transient-local. It is deliberately not transient-local: a transient-local reader does not
+match the volatile writers the contract's COMMAND_QOS (and ``ros2 topic pub`` by default)
+creates, and would silently receive nothing; a controller that starts late starts from its
+``setpoint`` parameter instead.
+
+Parameters
+----------
+Every field of :class:`~pms_controllers.pid.PidGains` under its own name (``p``, ``i``,
+``d``, ``setpoint_weight``, ``derivative_setpoint_weight``,
+``derivative_filter_time_constant``, ``u_clamp_min``, ``u_clamp_max``,
+``antiwindup_strategy``, ``tracking_time_constant``, ``feedforward_gain``), and
+``setpoint``, ``enabled``, ``sample_period``; all changeable at runtime, SI units, ranges in
+the descriptors. A change is validated as a whole candidate ``PidGains`` in the on-set
+callback (refused with the reason, e.g. u_clamp_min >= u_clamp_max) and swapped in at the
+top of the next sample; the core keeps the output continuous (bumpless) when i > 0.
+Parameter files written by ``ros2 run pms_controllers design`` (``/**:`` keys) load with
+``--params-file``.
+
+``~/state``
+-----------
+std_msgs/msg/Float64MultiArray, one per sample, reliable (``interface.SAMPLE_QOS``, so a
+recorder gets every sample). ``layout.dim[0]`` has ``size`` = ``stride`` =
+``len(STATE_FIELDS)`` and ``label`` = the field names joined by commas; ``data[k]`` is
+``STATE_FIELDS[k]``::
+
+    0 stamp [s]          sample instant (the message has no header: lockstep time is
+                         sample time, unrelated to the receive time)
+    1 setpoint           r [rad/s or rad]
+    2 measurement        y [rad/s or rad]
+    3 error              r - y
+    4 p_term, 5 i_term, 6 d_term, 7 feedforward_term [V]
+    8 output [V]         clamped; the commanded voltage while enabled
+    9 unsaturated_output [V]
+    10 measurement_rate  tachometer speed in the position loop [rad/s], nan in the
+                         velocity loop
+    11 dt [s]
+    12 enabled, 13 saturated, 14 integrating   1.0 or 0.0
+
+Why this type: common_interfaces has no message for a controller's state (control_msgs'
+JointControllerState belongs to ros2_control and is not a dependency here), and a custom
+message would need an ament_cmake interface package. A labelled Float64MultiArray plots
+directly (``rqt_plot /velocity_controller/state/data[2]``, PlotJuggler) and records to a
+bag as is.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import ClassVar, Optional
+
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension, MultiArrayLayout
+
+from pms_controllers.pid import ANTIWINDUP_STRATEGIES, Pid, PidGains, PidState
+from pms_driver import interface
+from pms_driver.node_tools import Param, ParameterBinding
+
+__all__ = ['GAIN_PARAMETERS', 'STATE_FIELDS', 'Loop', 'ControllerNode', 'controller_params',
+           'gains_from']
+
+#: The PidGains fields, which are also the ROS parameter names.
+GAIN_PARAMETERS = tuple(field.name for field in dataclasses.fields(PidGains))
+
+#: Meaning of ``~/state`` ``data[k]`` (see the module docstring for units).
+STATE_FIELDS = ('stamp', 'setpoint', 'measurement', 'error', 'p_term', 'i_term', 'd_term',
+                'feedforward_term', 'output', 'unsaturated_output', 'measurement_rate', 'dt',
+                'enabled', 'saturated', 'integrating')
+
+
+@dataclasses.dataclass(frozen=True)
+class Loop:
+    """What distinguishes one controller node from the other, apart from :meth:`measure`.
+
+    Parameters
+    ----------
+    node_name : str
+        Default node name.
+    setpoint_topic : str
+        Relative topic of the std_msgs/Float64 setpoint.
+    unit : str
+        Unit of the setpoint and the measurement ('rad/s' or 'rad').
+    setpoint_limit : float
+        Largest accepted |setpoint| [unit].
+    gain_units : dict of str to str
+        Units of p, i, d and feedforward_gain in this loop, for the descriptors.
+    """
+
+    node_name: str
+    setpoint_topic: str
+    unit: str
+    setpoint_limit: float
+    gain_units: dict[str, str]
+
+
+def controller_params(loop: Loop) -> tuple[Param, ...]:
+    """Return the parameters of a controller node for ``loop`` (descriptions with units)."""
+    defaults = PidGains()
+    units = loop.gain_units
+    return (
+        Param('p', defaults.p, f'proportional gain p [{units["p"]}]', limits=(0.0, 1e4)),
+        Param('i', defaults.i, f'integral gain i [{units["i"]}]', limits=(0.0, 1e6)),
+        Param('d', defaults.d, f'derivative gain d [{units["d"]}]', limits=(0.0, 1e3)),
+        Param('setpoint_weight', defaults.setpoint_weight,
+              'setpoint weight b of the proportional term, P = p (b r - y) [1]',
+              limits=(0.0, 1.0)),
+        Param('derivative_setpoint_weight', defaults.derivative_setpoint_weight,
+              'setpoint weight c of the derivative term, 0 = derivative on measurement [1]',
+              limits=(0.0, 1.0)),
+        Param('derivative_filter_time_constant', defaults.derivative_filter_time_constant,
+              'time constant Tf of the first-order derivative filter, 0 = none [s]',
+              limits=(0.0, 10.0)),
+        Param('u_clamp_min', defaults.u_clamp_min, 'output lower limit, < u_clamp_max [V] '
+              '(within the DAC range, so that anti-windup sees the real limit)',
+              limits=(-2.5, 2.5)),
+        Param('u_clamp_max', defaults.u_clamp_max, 'output upper limit, > u_clamp_min [V] '
+              '(within the DAC range, so that anti-windup sees the real limit)',
+              limits=(-2.5, 2.5)),
+        Param('antiwindup_strategy', defaults.antiwindup_strategy,
+              'how the integral is kept from winding up while the output is clamped',
+              choices=ANTIWINDUP_STRATEGIES),
+        Param('tracking_time_constant', defaults.tracking_time_constant,
+              'back-calculation tracking time constant Tt, 0 = sqrt(d/i) if d > 0 else p/i '
+              '[s]', limits=(0.0, 100.0)),
+        Param('feedforward_gain', defaults.feedforward_gain,
+              f'setpoint feedforward, u += feedforward_gain r [{units["feedforward_gain"]}]',
+              limits=(-1e3, 1e3)),
+        Param('setpoint', 0.0, f'setpoint r [{loop.unit}] until a {loop.setpoint_topic} '
+              'message replaces it', limits=(-loop.setpoint_limit, loop.setpoint_limit)),
+        Param('enabled', True, 'true: compute and command every sample; false: command 0 V '
+              'once, then stop commanding'),
+        Param('sample_period', 0.001, 'nominal sample period, the dt of the first sample '
+              '(later dt come from the sample stamps) [s]', limits=(1e-5, 1.0)),
+    )
+
+
+def gains_from(values: dict) -> PidGains:
+    """Return the (unvalidated) PidGains held in a parameter mapping."""
+    return PidGains(**{name: values[name] for name in GAIN_PARAMETERS})
+
+
+def _state_values(stamp: float, state: PidState) -> list[float]:
+    record = {'stamp': stamp, **state.as_dict()}
+    return [float(record[name]) for name in STATE_FIELDS]
+
+
+class ControllerNode(Node):
+    """One PID loop on the driver's samples; subclasses set ``loop`` and :meth:`measure`.
+
+    Parameters
+    ----------
+    **kwargs
+        Passed to :class:`rclpy.node.Node` (``context``, ``parameter_overrides``, ...).
+
+    Raises
+    ------
+    pms_driver.node_tools.StartupError
+        The start-up parameters do not make valid gains (the reason is in the message).
+    """
+
+    loop: ClassVar[Loop]
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(self.loop.node_name, **kwargs)
+        params = controller_params(self.loop)
+        self._setpoint_param = next(p for p in params if p.name == 'setpoint')
+        self._params = ParameterBinding(self, params, validate=self._check,
+                                        apply=self._apply)
+        values = self._params.values
+        self._pid = Pid(gains_from(values), enabled=values['enabled'])
+        self._setpoint = values['setpoint']
+        self._last_stamp_ns: Optional[int] = None
+        self._enable_pending = False
+        self._zero_pending = False
+        self._layout = MultiArrayLayout(dim=[MultiArrayDimension(
+            label=','.join(STATE_FIELDS), size=len(STATE_FIELDS), stride=len(STATE_FIELDS))])
+        self._command_pub = self.create_publisher(Float64, interface.VOLTAGE_COMMAND,
+                                                  interface.COMMAND_QOS)
+        self._state_pub = self.create_publisher(Float64MultiArray, '~/state',
+                                                interface.SAMPLE_QOS)
+        self.create_subscription(JointState, interface.JOINT_STATES, self._on_sample,
+                                 interface.SAMPLE_QOS)
+        self.create_subscription(Float64, self.loop.setpoint_topic, self._on_setpoint,
+                                 interface.COMMAND_QOS)
+        gains = self._pid.gains
+        self.get_logger().info(
+            f'{self.loop.node_name} up: p {gains.p:g}, i {gains.i:g}, d {gains.d:g}, '
+            f'setpoint {self._setpoint:g} {self.loop.unit}, '
+            f'{"enabled" if values["enabled"] else "disabled"}')
+
+    def measure(self, position: float, velocity: float) -> tuple[float, Optional[float]]:
+        """Return (measurement, measurement_rate or None) of a sample for the law.
+
+        Parameters
+        ----------
+        position : float
+            Encoder angle [rad].
+        velocity : float
+            Tachometer speed [rad/s].
+        """
+        raise NotImplementedError
+
+    @property
+    def setpoint(self) -> float:
+        """The active setpoint [rad/s or rad]."""
+        return self._setpoint
+
+    # ---- parameters --------------------------------------------------------------------
+    @staticmethod
+    def _check(candidate: dict) -> None:
+        gains_from(candidate).validate()  # GainsError is a ValueError: its text is the reason
+
+    def _apply(self, values: dict, changed: set) -> None:
+        if changed & set(GAIN_PARAMETERS):
+            self._pid.set_gains(gains_from(values))
+        if 'setpoint' in changed:
+            self._setpoint = values['setpoint']
+        if 'enabled' in changed:
+            if values['enabled'] and not self._pid.enabled:
+                self._enable_pending = True  # at the next sample, from its effort
+                self.get_logger().info('enabled: starting from the applied voltage')
+            elif not values['enabled']:
+                self._enable_pending = False
+                if self._pid.enabled:
+                    self._pid.disable(output=0.0)
+                    self._zero_pending = True
+                    self.get_logger().info('disabled: commanding 0 V once, then silent')
+
+    # ---- callbacks ---------------------------------------------------------------------
+    def _on_setpoint(self, msg: Float64) -> None:
+        reason = self._setpoint_param.check(msg.data)
+        if reason is not None:
+            self.get_logger().warning(f'refused {self.loop.setpoint_topic}: {reason}',
+                                      throttle_duration_sec=1.0)
+            return
+        self._setpoint = msg.data
+
+    def _on_sample(self, msg: JointState) -> None:
+        sample = interface.read_joint_state(msg)
+        if sample is None:
+            self.get_logger().warning('refused a joint_states sample without a finite '
+                                      'reading of the motor joint: not answered',
+                                      throttle_duration_sec=1.0)
+            return
+        stamp, position, velocity, effort = sample
+        dt = self._interval(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
+        if self._enable_pending:
+            self._pid.enable(output=effort)
+            self._enable_pending = self._zero_pending = False
+        measurement, rate = self.measure(position, velocity)
+        output = self._pid.step(self._setpoint, measurement, dt, measurement_rate=rate)
+        if self._pid.enabled:
+            self._command_pub.publish(Float64(data=output))
+        elif self._zero_pending:
+            self._command_pub.publish(Float64(data=0.0))
+            self._zero_pending = False
+        self._state_pub.publish(Float64MultiArray(
+            layout=self._layout, data=_state_values(stamp, self._pid.state)))
+
+    def _interval(self, stamp_ns: int) -> float:
+        """Return dt [s] since the previous sample; the nominal period after a restart."""
+        last, self._last_stamp_ns = self._last_stamp_ns, stamp_ns
+        if last is not None and stamp_ns >= last:
+            return (stamp_ns - last) * 1e-9
+        if last is not None:
+            self.get_logger().warning(
+                f'sample time went back by {(last - stamp_ns) * 1e-9:.6g} s (driver restarted?):'
+                ' controller reset')
+            self._pid.reset()
+        return self._params['sample_period']
