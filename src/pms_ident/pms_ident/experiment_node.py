@@ -142,10 +142,11 @@ class ExperimentNode(Node):
     def on_exit(self) -> None:
         """Leave 0 V: close an interrupted segment, send 0 V unless that was the last."""
         if not self._runner.done:
-            segment = self._runner.position
+            position = self._runner.position
             self._publish_marks(self._runner.abort())
-            self.get_logger().warning(
-                f'interrupted in segment {segment + 1} of {self._runner.count}; 0 V')
+            where = (f'in segment {position + 1} of {self._runner.count}' if position >= 0
+                     else 'before the first sample')
+            self.get_logger().warning(f'interrupted {where}; 0 V')
         if self._last_command != 0.0:
             self._publish_command(0.0)
         for publisher in (self._command_pub, self._marks_pub):
