@@ -1,7 +1,7 @@
 # The lab's open-loop program (handout Q5 and Q8) for `ros2 run pms_ident experiment`:
 #   ros2 run pms_ident experiment --ros-args -p program_file:=<share>/pms_ident/config/lab_experiments.yaml
 # or as a parameter file: --ros-args --params-file .../lab_experiments.yaml
-# Units: V, s, rad/s. About 31 s of experiment time (about 8 s wall in lockstep at 1 kHz).
+# Units: V, s, rad/s. About 31 s of experiment time (about 15 s wall in lockstep at 1 kHz).
 experiment:
   ros__parameters:
     sequence: [step, sine]
