@@ -597,6 +597,7 @@ class ProgramRunner:
         self._position = -1
         self._segment: Segment | None = None
         self._last_time: float | None = None
+        self._start_time: float | None = None
         self._done = False
 
     @property
@@ -615,6 +616,11 @@ class ProgramRunner:
         return None if self._done or self._position < 0 else self._parts[self._position]
 
     @property
+    def start_time(self) -> float | None:
+        """Instant of the first sample, the program's time origin [s] (None before it)."""
+        return self._start_time
+
+    @property
     def done(self) -> bool:
         """Whether the program has finished."""
         return self._done
@@ -631,6 +637,7 @@ class ProgramRunner:
         self._last_time = time
         marks: list[SegmentMark] = []
         if self._segment is None:
+            self._start_time = time
             return self._start(0, time, marks)
         if time - self._segment.start < self._parts[self._position].duration - _TIME_SLACK:
             return RunnerStep(command=self._command(time))

@@ -119,7 +119,8 @@ class ExperimentNode(Node):
         if step.started is not None:
             self.get_logger().info(
                 f'segment {step.started.index + 1} of {self._runner.count} at '
-                f'{step.started.start:.4f} s: {describe(self._runner.part)}')
+                f'{step.started.start - self._runner.start_time:.4f} s: '
+                f'{describe(self._runner.part)}')
         self._publish_command(step.command)
         if step.done:
             self.get_logger().info(f'done: {self._runner.count} segments; holding 0 V')

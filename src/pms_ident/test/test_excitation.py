@@ -200,5 +200,7 @@ def test_runner_follows_a_slower_sample_clock_and_epoch_stamps():
     _, commands, marks = run(program, dt=2e-3)
     assert commands.size == pytest.approx(program.duration / 2e-3, abs=len(program.parts()))
     runner = ProgramRunner(program)
+    assert runner.start_time is None
     first = runner.advance(start)
     assert first.started.start == start and first.marks[0].event == 'start'
+    assert runner.start_time == start
