@@ -51,12 +51,17 @@ import yaml
 from pms_ident.errors import PmsIdentError
 from pms_ident.segments import Segment, SegmentMark
 
-__all__ = ['MAX_VOLTAGE', 'BLOCKS', 'PARAMETER_DESCRIPTIONS', 'ProgramError', 'StepBlock',
+__all__ = ['MAX_VOLTAGE', 'TARGETS',
+           'BLOCKS', 'PARAMETER_DESCRIPTIONS', 'ProgramError', 'StepBlock',
            'SineBlock', 'ChirpBlock', 'PrbsBlock', 'Program', 'Part', 'RunnerStep',
            'ProgramRunner', 'load_program', 'describe']
 
 #: The DAC range: no command may exceed +- this [V].
 MAX_VOLTAGE = 2.5
+#: What the experiment may drive: topic -> (largest |value|, unit). Setpoint programs run a
+#: controller on the rig (handout Q13, Q18); 400 rad/s stays below the no-load speed.
+TARGETS = {'voltage_command': (MAX_VOLTAGE, 'V'), 'velocity_setpoint': (400.0, 'rad/s'),
+           'position_setpoint': (1000.0, 'rad')}
 #: Blocks a program's ``sequence`` may name.
 BLOCKS = ('step', 'sine', 'chirp', 'prbs')
 #: A part ends at the first sample at least its duration minus this after its start [s];
@@ -95,14 +100,14 @@ class StepBlock:
     repeats: int = 1
     both_signs: bool = True
 
-    def validate(self) -> None:
-        """Raise ProgramError for a value outside its range."""
+    def validate(self, limit: float = MAX_VOLTAGE) -> None:
+        """Raise ProgramError for a value outside its range (``limit``: largest |value|)."""
         if not self.amplitudes:
             raise ProgramError('step.amplitudes must list at least one amplitude [V]')
         for amplitude in self.amplitudes:
-            if amplitude == 0.0 or abs(amplitude) > MAX_VOLTAGE:
-                raise ProgramError(f'step.amplitudes must be non-zero and within +-{MAX_VOLTAGE}'
-                                   f' V, got {amplitude}')
+            if amplitude == 0.0 or abs(amplitude) > limit:
+                raise ProgramError(f'step.amplitudes must be non-zero and within +-{limit:g}'
+                                   f', got {amplitude}')
         _positive('step.hold', self.hold)
         _positive('step.rest', self.rest)
         if self.repeats < 1:
@@ -154,9 +159,9 @@ class SineBlock:
     min_measured_time: float = 0.2
     rest: float = 0.0
 
-    def validate(self) -> None:
-        """Raise ProgramError for a value outside its range."""
-        _in_range('sine', self.amplitude, self.offset)
+    def validate(self, limit: float = MAX_VOLTAGE) -> None:
+        """Raise ProgramError for a value outside its range (``limit``: largest |value|)."""
+        _in_range('sine', self.amplitude, self.offset, limit)
         _positive('sine.start_frequency', self.start_frequency)
         if self.stop_frequency < self.start_frequency:
             raise ProgramError(f'sine.stop_frequency ({self.stop_frequency} rad/s) must be at '
@@ -213,9 +218,9 @@ class ChirpBlock:
     duration: float = 10.0
     rest: float = 0.3
 
-    def validate(self) -> None:
-        """Raise ProgramError for a value outside its range."""
-        _in_range('chirp', self.amplitude, self.offset)
+    def validate(self, limit: float = MAX_VOLTAGE) -> None:
+        """Raise ProgramError for a value outside its range (``limit``: largest |value|)."""
+        _in_range('chirp', self.amplitude, self.offset, limit)
         _positive('chirp.start_frequency', self.start_frequency)
         if not self.stop_frequency > self.start_frequency:
             raise ProgramError(f'chirp.stop_frequency ({self.stop_frequency} rad/s) must be '
@@ -255,9 +260,9 @@ class PrbsBlock:
     periods: int = 2
     rest: float = 0.3
 
-    def validate(self) -> None:
-        """Raise ProgramError for a value outside its range."""
-        _in_range('prbs', self.amplitude, self.offset)
+    def validate(self, limit: float = MAX_VOLTAGE) -> None:
+        """Raise ProgramError for a value outside its range (``limit``: largest |value|)."""
+        _in_range('prbs', self.amplitude, self.offset, limit)
         _positive('prbs.bit_time', self.bit_time)
         if self.order not in _PRBS_TAPS:
             raise ProgramError(f'prbs.order must be within {min(_PRBS_TAPS)} to '
@@ -354,6 +359,8 @@ class Program:
         Time at 0 V before the first and after the last block [s].
     step, sine, chirp, prbs : block
         The blocks' settings.
+    limit : float
+        Largest |command| of the target (2.5 V for voltage; see :data:`TARGETS`).
     """
 
     sequence: tuple[str, ...] = ('step', 'sine')
@@ -363,6 +370,7 @@ class Program:
     sine: SineBlock = SineBlock()
     chirp: ChirpBlock = ChirpBlock()
     prbs: PrbsBlock = PrbsBlock()
+    limit: float = MAX_VOLTAGE
 
     def validate(self) -> None:
         """Raise ProgramError unless every block and the sequence are valid."""
@@ -375,7 +383,7 @@ class Program:
         _not_negative('initial_rest', self.initial_rest)
         _not_negative('final_rest', self.final_rest)
         for name in BLOCKS:
-            getattr(self, name).validate()
+            getattr(self, name).validate(self.limit)
 
     def parts(self) -> tuple[Part, ...]:
         """Return the program expanded into parts, in order."""
@@ -425,7 +433,8 @@ class Program:
         return values
 
     @classmethod
-    def from_parameters(cls, values: Mapping[str, Any]) -> 'Program':
+    def from_parameters(cls, values: Mapping[str, Any], *,
+                        limit: float = MAX_VOLTAGE) -> 'Program':
         """Build and validate a program from flat parameters; missing ones take defaults.
 
         Parameters
@@ -433,6 +442,8 @@ class Program:
         values : mapping
             Names as :meth:`to_parameters` gives them. Integers are accepted for float
             parameters.
+        limit : float
+            Largest |command| of the target (:data:`TARGETS`).
 
         Raises
         ------
@@ -455,7 +466,7 @@ class Program:
                 fields['amplitudes'] = tuple(fields['amplitudes'])
             blocks[block] = kind(**fields)
         program = cls(sequence=tuple(merged['sequence']), initial_rest=merged['initial_rest'],
-                      final_rest=merged['final_rest'], **blocks)
+                      final_rest=merged['final_rest'], limit=limit, **blocks)
         program.validate()
         return program
 
@@ -465,7 +476,7 @@ PARAMETER_DESCRIPTIONS: dict[str, str] = {
     'sequence': f'blocks to run in order, each one of: {", ".join(BLOCKS)}',
     'initial_rest': 'time at 0 V before the first block [s]',
     'final_rest': 'time at 0 V after the last block [s]',
-    'step.amplitudes': f'step sizes from 0 V, each non-zero, within +-{MAX_VOLTAGE} [V]',
+    'step.amplitudes': 'step sizes from 0, each non-zero, within the target range [V]',
     'step.hold': 'time each step is held [s]',
     'step.rest': 'time at 0 V after each step [s]',
     'step.repeats': 'times the whole list of steps is run [1]',
@@ -496,8 +507,8 @@ PARAMETER_DESCRIPTIONS: dict[str, str] = {
 }
 
 
-def load_program(path: str | Path) -> Program:
-    """Read a program from a YAML file.
+def load_program(path: str | Path, *, limit: float = MAX_VOLTAGE) -> Program:
+    """Read a program from a YAML file (``limit``: largest |command|, see :data:`TARGETS`).
 
     The file is either a ROS 2 parameter file for the experiment node (``experiment:`` or
     ``/**:`` then ``ros__parameters:``), so it also works with ``--params-file``, or a plain
@@ -524,7 +535,7 @@ def load_program(path: str | Path) -> Program:
     if not isinstance(data, dict):
         raise ProgramError(f'program file {path} must hold a mapping of program parameters')
     try:
-        return Program.from_parameters(_flatten(data))
+        return Program.from_parameters(_flatten(data), limit=limit)
     except ProgramError as error:
         raise ProgramError(f'program file {path}: {error}') from None
 
@@ -689,10 +700,10 @@ def _not_negative(name: str, value: float) -> None:
         raise ProgramError(f'{name} must be >= 0, got {value}')
 
 
-def _in_range(block: str, amplitude: float, offset: float) -> None:
+def _in_range(block: str, amplitude: float, offset: float, limit: float) -> None:
     _positive(f'{block}.amplitude', amplitude)
-    if not abs(offset) + amplitude <= MAX_VOLTAGE:
-        raise ProgramError(f'{block}: |offset| + amplitude must stay within {MAX_VOLTAGE} V '
+    if not abs(offset) + amplitude <= limit:
+        raise ProgramError(f'{block}: |offset| + amplitude must stay within {limit:g} '
                            f'(the DAC range), got {abs(offset) + amplitude:g} V')
 
 

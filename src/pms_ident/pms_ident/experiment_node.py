@@ -1,12 +1,14 @@
 """``ros2 run pms_ident experiment``: run an excitation program on the motor (handout Q5, Q8).
 
 Subscribes ``joint_states`` and answers *every* sample with one ``voltage_command``
-(std_msgs/Float64 [V]) computed from the sample's stamp by
-:class:`pms_ident.excitation.ProgramRunner`, so it runs unchanged against a realtime driver
-and a lockstep one (which waits for exactly one answer per sample), and under
-``use_sim_time``. Times count from the first sample received. Publishes the segment marks
-on ``experiment/segments`` (:mod:`pms_ident.segments`; :data:`SEGMENTS_QOS`), logs each
-segment as it starts, and exits with code 0 once the program is done, leaving 0 V.
+(std_msgs/Float64 [V]; or, with ``target``, a controller's ``velocity_setpoint`` [rad/s] or
+``position_setpoint`` [rad], where the program's amplitudes are in that unit) computed from
+the sample's stamp by :class:`pms_ident.excitation.ProgramRunner`, so it runs unchanged
+against a realtime driver and a lockstep one (which waits for exactly one answer per
+sample), and under ``use_sim_time``. Times count from the first sample received. Publishes
+the segment marks on ``experiment/segments`` (:mod:`pms_ident.segments`;
+:data:`SEGMENTS_QOS`), logs each segment as it starts, and exits with code 0 once the
+program is done, leaving 0 V.
 
 Ctrl-C / SIGTERM: the running segment gets an end mark with ``completed: false``, 0 V is
 published, and the node exits with code 130. (The node takes SIGINT and SIGTERM over from
@@ -35,7 +37,7 @@ from std_msgs.msg import Float64, String
 from pms_driver import interface
 from pms_driver.node_tools import Param, ParameterBinding, StartupError, run_node
 from pms_ident.excitation import (
-    MAX_VOLTAGE, PARAMETER_DESCRIPTIONS, Program, ProgramError, ProgramRunner, describe,
+    PARAMETER_DESCRIPTIONS, TARGETS, Program, ProgramError, ProgramRunner, describe,
     load_program)
 from pms_ident.segments import SEGMENTS_TOPIC, SegmentMark, encode_mark
 
@@ -53,28 +55,33 @@ _FLUSH_TIMEOUT = 1.0
 
 _TIME = (0.0, 3600.0)
 _FREQUENCY = (1e-3, 1e5)
-_AMPLITUDE = (0.0, MAX_VOLTAGE)
-_OFFSET = (-MAX_VOLTAGE, MAX_VOLTAGE)
-#: Ranges shown by rqt_reconfigure and checked by rclpy; the program's own rules
-#: (cross-parameter ones too) are checked by Program.validate.
-_LIMITS = {
-    'initial_rest': _TIME, 'final_rest': _TIME, 'step.hold': _TIME, 'step.rest': _TIME,
-    'step.repeats': (1, 1000), 'sine.amplitude': _AMPLITUDE, 'sine.offset': _OFFSET,
-    'sine.start_frequency': _FREQUENCY, 'sine.stop_frequency': _FREQUENCY,
-    'sine.per_decade': (1, 100), 'sine.settle_cycles': (0, 1000),
-    'sine.measured_cycles': (1, 1000), 'sine.min_settle_time': _TIME,
-    'sine.min_measured_time': _TIME, 'sine.rest': _TIME, 'chirp.amplitude': _AMPLITUDE,
-    'chirp.offset': _OFFSET, 'chirp.start_frequency': _FREQUENCY,
-    'chirp.stop_frequency': _FREQUENCY, 'chirp.duration': _TIME, 'chirp.rest': _TIME,
-    'prbs.amplitude': _AMPLITUDE, 'prbs.offset': _OFFSET, 'prbs.bit_time': _TIME,
-    'prbs.order': (3, 12), 'prbs.periods': (1, 1000), 'prbs.rest': _TIME,
-}
 
 
-def program_params(program: Program) -> tuple[Param, ...]:
-    """Return the program parameters, with ``program``'s values as defaults."""
-    return tuple(Param(name, value, PARAMETER_DESCRIPTIONS[name], limits=_LIMITS.get(name),
-                       read_only=True)
+def _limits(limit: float) -> dict[str, tuple[float, float]]:
+    """Ranges shown by rqt_reconfigure and checked by rclpy, for a target whose commands
+    stay within +-``limit``; the program's own rules (cross-parameter ones too) are checked
+    by Program.validate."""
+    amplitude, offset = (0.0, limit), (-limit, limit)
+    return {
+        'initial_rest': _TIME, 'final_rest': _TIME, 'step.hold': _TIME, 'step.rest': _TIME,
+        'step.repeats': (1, 1000), 'sine.amplitude': amplitude, 'sine.offset': offset,
+        'sine.start_frequency': _FREQUENCY, 'sine.stop_frequency': _FREQUENCY,
+        'sine.per_decade': (1, 100), 'sine.settle_cycles': (0, 1000),
+        'sine.measured_cycles': (1, 1000), 'sine.min_settle_time': _TIME,
+        'sine.min_measured_time': _TIME, 'sine.rest': _TIME, 'chirp.amplitude': amplitude,
+        'chirp.offset': offset, 'chirp.start_frequency': _FREQUENCY,
+        'chirp.stop_frequency': _FREQUENCY, 'chirp.duration': _TIME, 'chirp.rest': _TIME,
+        'prbs.amplitude': amplitude, 'prbs.offset': offset, 'prbs.bit_time': _TIME,
+        'prbs.order': (3, 12), 'prbs.periods': (1, 1000), 'prbs.rest': _TIME,
+    }
+
+
+def program_params(program: Program, *, unit: str = 'V') -> tuple[Param, ...]:
+    """Return the program parameters, with ``program``'s values as defaults; amplitudes
+    and offsets in the target's ``unit``."""
+    limits = _limits(program.limit)
+    return tuple(Param(name, value, PARAMETER_DESCRIPTIONS[name].replace('[V]', f'[{unit}]'),
+                       limits=limits.get(name), read_only=True)
                  for name, value in program.to_parameters().items())
 
 
@@ -85,19 +92,24 @@ class ExperimentNode(Node):
         super().__init__('experiment')
         self.exit_code: int | None = None
         try:
-            source = ParameterBinding(self, (Param(
-                'program_file', '', 'YAML file of the program (a parameter file of this node '
-                'or a plain mapping); its values are the defaults of the program parameters',
-                read_only=True),))['program_file']
-            defaults = load_program(source) if source else Program()
-            self._params = ParameterBinding(self, program_params(defaults),
-                                            validate=Program.from_parameters)
-            program = Program.from_parameters(self._params.values)
+            setup = ParameterBinding(self, (
+                Param('program_file', '', 'YAML file of the program (a parameter file of this '
+                      'node or a plain mapping); its values are the defaults of the program '
+                      'parameters', read_only=True),
+                Param('target', interface.VOLTAGE_COMMAND, 'what the program drives: the '
+                      'voltage [V], or a controller setpoint [rad/s or rad] (Q13, Q18)',
+                      choices=tuple(TARGETS), read_only=True)))
+            source, target = setup['program_file'], setup['target']
+            limit, unit = TARGETS[target]
+            defaults = load_program(source, limit=limit) if source else Program(limit=limit)
+            self._params = ParameterBinding(
+                self, program_params(defaults, unit=unit),
+                validate=lambda values: Program.from_parameters(values, limit=limit))
+            program = Program.from_parameters(self._params.values, limit=limit)
         except (ProgramError, ParameterException) as error:
             raise StartupError(' '.join(str(error).split())) from None
         self._runner = ProgramRunner(program)
-        self._command_pub = self.create_publisher(Float64, interface.VOLTAGE_COMMAND,
-                                                  interface.COMMAND_QOS)
+        self._command_pub = self.create_publisher(Float64, target, interface.COMMAND_QOS)
         self._marks_pub = self.create_publisher(String, SEGMENTS_TOPIC, SEGMENTS_QOS)
         self.create_subscription(JointState, interface.JOINT_STATES, self._on_sample,
                                  interface.SAMPLE_QOS)
