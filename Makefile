@@ -21,7 +21,7 @@ $(STAMP): requirements.txt constraints.txt
 	touch $@
 
 demo: setup
-	$(VENV)/bin/python -m pms_ident.lab --output lab_report
+	$(VENV)/lib/pms_ident/lab --output lab_report
 
 test: setup
 	$(VENV)/bin/python -m pytest

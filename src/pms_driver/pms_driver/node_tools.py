@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import signal
 import sys
+import threading
 from typing import Any, Callable, Sequence
 
 import rclpy
@@ -19,6 +21,7 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
                                 SetParametersResult)
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 
 __all__ = ['Param', 'ParameterBinding', 'StartupError', 'run_node']
 
@@ -163,13 +166,21 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None, *,
         instead of the SingleThreadedExecutor. It is spun with ``spin_once`` in a loop:
         its ``spin()`` does not return on SIGINT in this rclpy.
 
+    SIGINT and SIGTERM end the spin loop; the context stays valid until ``on_exit()`` has
+    run, so a node can still publish on the way out (the driver drives 0 V, the experiment
+    closes its segment). rclpy's own handler would shut the context down first, and a
+    callback in flight would fail with "publisher's context is invalid".
+
     Returns
     -------
     int
         The node's exit code, 0 after Ctrl-C, or 1 when it could not start (the reason is
         printed on one line).
     """
-    rclpy.init(args=args)
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.set())
     node = None
     code = 0
     try:
@@ -180,7 +191,7 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None, *,
         else:
             executor = rclpy.executors.SingleThreadedExecutor()
         executor.add_node(node)
-        while rclpy.ok() and getattr(node, 'exit_code', None) is None:
+        while not stop.is_set() and rclpy.ok() and getattr(node, 'exit_code', None) is None:
             executor.spin_once(timeout_sec=0.1)
         code = getattr(node, 'exit_code', None) or 0
     except (KeyboardInterrupt, ExternalShutdownException):

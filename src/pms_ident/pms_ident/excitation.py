@@ -704,7 +704,7 @@ def _in_range(block: str, amplitude: float, offset: float, limit: float) -> None
     _positive(f'{block}.amplitude', amplitude)
     if not abs(offset) + amplitude <= limit:
         raise ProgramError(f'{block}: |offset| + amplitude must stay within {limit:g} '
-                           f'(the DAC range), got {abs(offset) + amplitude:g} V')
+                           f'(the target range), got {abs(offset) + amplitude:g}')
 
 
 def _typed(name: str, value: Any, default: Any) -> Any:

@@ -1,0 +1,242 @@
+"""Process plumbing of the lab run: options, stages of processes, progress, a monitor node.
+
+See :mod:`pms_ident.lab` for what the lab does.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any, Iterator
+
+import yaml
+
+from pms_driver.processes import NodeProcess, ros_arguments
+
+__all__ = ['LabError', 'LabOptions', 'Progress', 'Monitor', 'Stage', 'stage', 'wait_for_exit',
+           'write_yaml']
+
+
+class LabError(Exception):
+    """The lab cannot go on (a node failed): one line for the user."""
+
+
+class LabOptions:
+    """What to run the lab on.
+
+    Parameters
+    ----------
+    output : path
+        Report directory (``index.html``, ``results.json``, bags, models, gains).
+    backend : str
+        Driver backend: 'sim' (lockstep) or 'serial' (realtime, e.g. against the emulator).
+    preset : str
+        Simulator preset for 'sim'.
+    rate_hz : float
+        Sample rate [Hz].
+    quick : bool
+        A shorter program (fewer sweep frequencies, shorter holds) for CI.
+    serial_port : str
+        Device of the serial bridge (backend 'serial').
+    """
+
+    def __init__(self, *, output: str | Path, backend: str = 'sim',
+                 preset: str = 'virtual_pms', rate_hz: float = 1000.0, quick: bool = False,
+                 serial_port: str = '', seed: int = 1) -> None:
+        self.output = Path(output)
+        self.backend = backend
+        self.preset = preset
+        self.rate_hz = rate_hz
+        self.quick = quick
+        self.serial_port = serial_port
+        self.seed = seed
+
+    @property
+    def lockstep(self) -> bool:
+        """Simulation runs in lockstep; hardware in real time."""
+        return self.backend == 'sim'
+
+    def driver_parameters(self, *, subscribers: int) -> dict[str, Any]:
+        """The driver's parameters for a stage with ``subscribers`` joint_states readers."""
+        params: dict[str, Any] = {'backend': self.backend, 'rate_hz': float(self.rate_hz),
+                                  'command_timeout': 0.1}
+        if self.lockstep:
+            params.update(time_mode='lockstep', preset=self.preset, seed=self.seed,
+                          lockstep_subscribers=subscribers, lockstep_timeout=2.0)
+        else:
+            params['time_mode'] = 'realtime'
+        if self.backend == 'serial':
+            params['serial.port'] = self.serial_port
+        return params
+
+
+class Progress:
+    """A one-line progress bar with the time left, fed with experiment time [s]."""
+
+    def __init__(self, label: str, total: float, stream=sys.stdout) -> None:
+        self.label = label
+        self.total = max(total, 1e-9)
+        self.stream = stream
+        self.started = time.monotonic()
+        self.shown = -1
+        self.tty = stream.isatty()
+
+    def update(self, done: float) -> None:
+        """Show ``done`` seconds of ``total``."""
+        fraction = min(max(done / self.total, 0.0), 1.0)
+        percent = int(fraction * 100)
+        if percent == self.shown or (not self.tty and percent % 25 and percent != 100):
+            return
+        self.shown = percent
+        elapsed = time.monotonic() - self.started
+        left = elapsed * (1 - fraction) / fraction if fraction > 0 else float('nan')
+        bar = '#' * (percent // 5) + '-' * (20 - percent // 5)
+        text = (f'  {self.label:<28} [{bar}] {percent:3d} %  '
+                f'{"" if math.isnan(left) else f"{left:4.0f} s left"}')
+        self.stream.write(('\r' + text) if self.tty else text + '\n')
+        self.stream.flush()
+
+    def close(self) -> None:
+        """End the line."""
+        self.update(self.total)
+        if self.tty:
+            self.stream.write('\n')
+
+
+class Monitor:
+    """The lab's own rclpy node: follows joint_states for progress and calls services."""
+
+    def __init__(self, domain: int) -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from sensor_msgs.msg import JointState
+
+        from pms_driver import interface
+
+        self._rclpy = rclpy
+        self.context = rclpy.context.Context()
+        rclpy.init(context=self.context, domain_id=domain)
+        self.node = rclpy.create_node('lab_monitor', context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.first_stamp: float | None = None
+        self.last_stamp = 0.0
+        self.samples = 0
+        self.node.create_subscription(JointState, interface.JOINT_STATES, self._on_sample,
+                                      interface.SAMPLE_QOS)
+
+    def _on_sample(self, msg) -> None:
+        stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        if self.first_stamp is None:
+            self.first_stamp = stamp
+        self.last_stamp = stamp
+        self.samples += 1
+
+    def restart(self) -> None:
+        """Forget the previous stage's samples."""
+        self.first_stamp, self.last_stamp, self.samples = None, 0.0, 0
+
+    @property
+    def elapsed(self) -> float:
+        """Experiment time seen so far [s]."""
+        return 0.0 if self.first_stamp is None else self.last_stamp - self.first_stamp
+
+    def spin_once(self, timeout: float = 0.05) -> None:
+        """Process pending messages."""
+        self.executor.spin_once(timeout_sec=timeout)
+
+    def call_trigger(self, service: str, *, timeout: float = 60.0) -> tuple[bool, str]:
+        """Call a std_srvs/Trigger service; return (success, message)."""
+        from std_srvs.srv import Trigger
+        client = self.node.create_client(Trigger, service)
+        try:
+            if not client.wait_for_service(timeout_sec=timeout):
+                raise LabError(f'service {service} did not appear within {timeout:g} s')
+            future = client.call_async(Trigger.Request())
+            deadline = time.monotonic() + timeout
+            while not future.done():
+                if time.monotonic() > deadline:
+                    raise LabError(f'service {service} did not answer within {timeout:g} s')
+                self.spin_once()
+            response = future.result()
+            return response.success, response.message
+        finally:
+            self.node.destroy_client(client)
+
+    def close(self) -> None:
+        """Destroy the node and its context."""
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self._rclpy.shutdown(context=self.context)
+
+
+class Stage:
+    """Processes of one experiment; every one is stopped when the stage ends."""
+
+    def __init__(self, name: str, *, env: dict[str, str], logs: Path) -> None:
+        self.name = name
+        self.env = env
+        self.logs = logs
+        self.processes: list[NodeProcess] = []
+
+    def start(self, package: str, executable: str, *, parameters: dict | None = None,
+              remappings: dict | None = None, parameter_files=()) -> NodeProcess:
+        """Start an installed executable with ROS arguments; its output goes to a log."""
+        self.logs.mkdir(parents=True, exist_ok=True)
+        args = ros_arguments(parameters=parameters, remappings=remappings,
+                             parameter_files=parameter_files)
+        process = NodeProcess(package, executable, args, env=self.env,
+                              log_path=self.logs / f'{self.name}-{executable}.log')
+        self.processes.append(process)
+        return process
+
+    def check_alive(self) -> None:
+        """Raise LabError naming a process that died (with the tail of its log)."""
+        for process in self.processes:
+            code = process.poll()
+            if code is not None and code != 0:
+                log = self.logs / f'{self.name}-{process.name.split("/")[1]}.log'
+                tail = log.read_text().strip().splitlines()[-1:] if log.exists() else []
+                raise LabError(f'{process.name} exited with code {code} during '
+                               f'{self.name}: {" ".join(tail) or "see " + str(log)}')
+
+    def stop(self) -> None:
+        """Stop every process, the driver first so no new samples arrive."""
+        for process in sorted(self.processes, key=lambda p: p.name != 'pms_driver/driver'):
+            process.stop(timeout=10.0)
+
+
+@contextlib.contextmanager
+def stage(name: str, *, env: dict[str, str], logs: Path) -> Iterator[Stage]:
+    """Run a stage; its processes are stopped on exit, on error and on Ctrl-C."""
+    current = Stage(name, env=env, logs=logs)
+    try:
+        yield current
+    finally:
+        current.stop()
+
+
+def wait_for_exit(process: NodeProcess, current: Stage, monitor: Monitor,
+                  progress: Progress, *, timeout: float) -> None:
+    """Spin the monitor until ``process`` exits 0, showing progress; LabError otherwise."""
+    deadline = time.monotonic() + timeout
+    while process.poll() is None:
+        current.check_alive()
+        if time.monotonic() > deadline:
+            raise LabError(f'{process.name} did not finish within {timeout:g} s')
+        monitor.spin_once()
+        progress.update(monitor.elapsed)
+    progress.close()
+    if process.poll() != 0:
+        current.check_alive()
+        raise LabError(f'{process.name} failed with exit code {process.poll()}')
+
+
+def write_yaml(path: Path, data: Any) -> Path:
+    """Write ``data`` as YAML and return the path."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path

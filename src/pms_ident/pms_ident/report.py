@@ -1,0 +1,127 @@
+"""The lab report: one self-contained HTML page (images embedded) and results.json (ROS-free).
+
+The lab runner fills a :class:`Report` with one section per handout question; every
+number shown is also stored under the section's key in ``results.json``.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+import math
+from pathlib import Path
+from typing import Any, Sequence
+
+__all__ = ['Report', 'fmt']
+
+_STYLE = """
+body { font-family: system-ui, sans-serif; max-width: 60rem; margin: 2rem auto; padding: 0 1rem;
+       color: #222; line-height: 1.45; }
+h1 { border-bottom: 2px solid #345; } h2 { margin-top: 2.2rem; color: #234; }
+table { border-collapse: collapse; margin: 0.8rem 0; font-size: 0.92rem; }
+th, td { border: 1px solid #bbb; padding: 0.25rem 0.6rem; text-align: right; }
+th { background: #eef; } td:first-child, th:first-child { text-align: left; }
+figure { margin: 1rem 0; } figure img { max-width: 100%; border: 1px solid #ddd; }
+figcaption { font-size: 0.88rem; color: #555; }
+.note { background: #f6f6f0; border-left: 4px solid #cc9; padding: 0.4rem 0.8rem; }
+code { background: #f3f3f3; padding: 0 0.2rem; }
+nav a { margin-right: 0.6rem; }
+"""
+
+
+def fmt(value: Any, digits: int = 4) -> str:
+    """Format a number with ``digits`` significant figures (text passes through)."""
+    if isinstance(value, bool) or value is None:
+        return str(value)
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        if math.isnan(value) or math.isinf(value):
+            return str(value)
+        return f'{value:.{digits}g}'
+    return str(value)
+
+
+class Report:
+    """Sections of HTML plus the numbers behind them.
+
+    Parameters
+    ----------
+    title : str
+        Page title.
+    directory : path
+        Where ``index.html`` and ``results.json`` are written.
+    """
+
+    def __init__(self, *, title: str, directory: str | Path) -> None:
+        self.title = title
+        self.directory = Path(directory)
+        self.results: dict[str, Any] = {}
+        self._sections: list[tuple[str, str, list[str]]] = []
+
+    def section(self, key: str, title: str, *, results: dict[str, Any] | None = None) -> None:
+        """Start a section (e.g. ``'Q5'``); ``results`` are stored under ``key``."""
+        self._sections.append((key, title, []))
+        if results is not None:
+            self.results[key] = results
+
+    def _body(self) -> list[str]:
+        return self._sections[-1][2]
+
+    def text(self, text: str) -> None:
+        """A paragraph (plain text, escaped)."""
+        self._body().append(f'<p>{html.escape(text)}</p>')
+
+    def note(self, text: str) -> None:
+        """A highlighted remark (plain text, escaped)."""
+        self._body().append(f'<p class="note">{html.escape(text)}</p>')
+
+    def code(self, text: str) -> None:
+        """Preformatted text."""
+        self._body().append(f'<pre>{html.escape(text)}</pre>')
+
+    def table(self, header: Sequence[str], rows: Sequence[Sequence[Any]], *,
+              digits: int = 4) -> None:
+        """A table; numbers formatted to ``digits`` significant figures."""
+        head = ''.join(f'<th>{html.escape(str(h))}</th>' for h in header)
+        body = ''.join('<tr>' + ''.join(f'<td>{html.escape(fmt(v, digits))}</td>' for v in row)
+                       + '</tr>' for row in rows)
+        self._body().append(f'<table><tr>{head}</tr>{body}</table>')
+
+    def figure(self, path: str | Path, caption: str) -> None:
+        """Embed a PNG as a data URI, so the page stands alone."""
+        path = Path(path)
+        if not path.is_file():
+            self.note(f'figure missing: {path.name}')
+            return
+        data = base64.b64encode(path.read_bytes()).decode('ascii')
+        self._body().append(
+            f'<figure><img alt="{html.escape(caption)}" src="data:image/png;base64,{data}">'
+            f'<figcaption>{html.escape(caption)}</figcaption></figure>')
+
+    def write(self) -> Path:
+        """Write index.html and results.json; return the page's path."""
+        self.directory.mkdir(parents=True, exist_ok=True)
+        nav = ' '.join(f'<a href="#{html.escape(key)}">{html.escape(key)}</a>'
+                       for key, _, _ in self._sections)
+        parts = [f'<!DOCTYPE html><html lang="en"><head><meta charset="utf-8">'
+                 f'<title>{html.escape(self.title)}</title><style>{_STYLE}</style></head>'
+                 f'<body><h1>{html.escape(self.title)}</h1><nav>{nav}</nav>']
+        for key, title, body in self._sections:
+            parts.append(f'<section id="{html.escape(key)}"><h2>{html.escape(key)}: '
+                         f'{html.escape(title)}</h2>{"".join(body)}</section>')
+        parts.append('</body></html>')
+        page = self.directory / 'index.html'
+        page.write_text('\n'.join(parts))
+        (self.directory / 'results.json').write_text(
+            json.dumps(self.results, indent=2, default=_json_default) + '\n')
+        return page
+
+
+def _json_default(value: Any) -> Any:
+    if hasattr(value, 'tolist'):
+        return value.tolist()
+    if hasattr(value, 'item'):
+        return value.item()
+    return str(value)
