@@ -148,6 +148,9 @@ def write_report(options: LabOptions, *, answers: dict, open_loop: dict, identif
     report.section('Q7', 'prediction of the 2.5 V step')
     report.text('The 2.5 V step was held out of the identification; each model is '
                 'simulated on the measured input and compared (NRMSE fit as MATLAB compare).')
+    report.table(['method', 'NRMSE fit [%]', 'RMSE [rad/s]'],
+                 [[m.method, m.validation.fit_percent, m.validation.rmse]
+                  for m in identification.methods if m.validation is not None])
     report.figure(out / 'models' / 'figures' / 'validation_step.png',
                   'step-method model versus the measured 2.5 V step')
     report.section('Q8', 'frequency response (sine sweep)')
@@ -164,6 +167,13 @@ def write_report(options: LabOptions, *, answers: dict, open_loop: dict, identif
         report.figure(out / 'models' / 'figures' / 'bode.png',
                       'experimental Bode plot with the fitted first-order model')
     report.section('Q9', 'frequency-identified model and its step prediction')
+    frequency_model = models.get('frequency')
+    if frequency_model is not None:
+        report.text(f'k = {frequency_model.k_rpm_per_volt:.5g} rpm/V, tau = '
+                    f'{frequency_model.tau * 1e3:.4g} ms, delay '
+                    f'{frequency_model.delay * 1e3:.3g} ms (the delay absorbs the fast '
+                    'electrical pole and the sample-and-hold); compare with the step method '
+                    'in Q6.')
     report.figure(out / 'models' / 'figures' / 'validation_frequency.png',
                   'frequency-method model versus the measured 2.5 V step')
 
@@ -225,6 +235,12 @@ def write_report(options: LabOptions, *, answers: dict, open_loop: dict, identif
     report.text(f'H(s) = {design.model.k:.5g} / (s ({design.model.tau:.4g} s + 1)) rad per V: '
                 'an integrator, so the open-loop step response is a ramp (no steady state).')
     report.section('Q15', 'position P control: root locus', results={'poles': pos_p['poles']})
+    k, tau = design.model.k, design.model.tau
+    report.text(f'Closed loop k Kp / (tau s^2 + s + k Kp): the poles start at 0 and '
+                f'{-1 / tau:.4g} rad/s, meet at {-0.5 / tau:.4g} rad/s for Kp = 1/(4 tau k) = '
+                f'{1 / (4 * tau * k):.4g} V/rad and leave the real axis vertically: more gain '
+                'gives a faster but less damped response, never instability (in continuous '
+                'time).')
     report.figure(gains_dir / 'position_root_locus.png',
                   'root loci of P and P + tachometer feedback')
     report.section('Q16', 'Kp for 10 % overshoot', results=pos_p)

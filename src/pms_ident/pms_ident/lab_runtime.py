@@ -170,7 +170,7 @@ class Monitor:
         """Destroy the node and its context."""
         self.executor.shutdown()
         self.node.destroy_node()
-        self._rclpy.shutdown(context=self.context)
+        self.context.try_shutdown()
 
 
 class Stage:

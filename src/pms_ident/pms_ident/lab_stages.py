@@ -183,6 +183,8 @@ def run_lab(options: LabOptions, *, env: dict, domain: int) -> Path:
 
     out = options.output
     out.mkdir(parents=True, exist_ok=True)
+    if (out / 'logs').exists():
+        shutil.rmtree(out / 'logs')
     figures = out / 'figures'
     print('Q1-Q4 modelling', flush=True)
     answers = model_report.modelling_answers(MotorParameters())
@@ -245,8 +247,10 @@ def closed_loop_comparison(*, design, runs: dict[str, Path]) -> dict[str, Any]:
             setpoint = _sine_setpoint(runs[name], t)
         else:
             setpoint = np.full_like(t, step)
+        # the simulation runs on the nominal sample grid (stamps carry float rounding)
+        grid = np.arange(t.size) * float(np.median(np.diff(t)))
         simulated = design_tool.simulate_linear(model=design.model, gains=gains, loop=loop,
-                                                t=t, setpoint=setpoint)
+                                                t=grid, setpoint=setpoint)
         entry = {'loop': loop, 't': t, 'setpoint': setpoint, 'rig': y,
                  'rig_voltage': data['voltage'], 'simulation': simulated.output,
                  'simulation_voltage': simulated.voltage,

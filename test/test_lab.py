@@ -1,0 +1,100 @@
+"""The whole lab as one command: report, results.json, bags, and no process left behind."""
+
+import json
+import os
+import re
+import signal
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from pms_driver.processes import executable_path
+from pms_ident import pipeline
+from pms_ident.identify_cli import read_recording
+
+QUESTIONS = [f'Q{n}' for n in range(1, 19)]
+
+
+def run_lab(args, *, env, cwd):
+    return subprocess.Popen([str(executable_path('pms_ident', 'lab')), *args], env=env,
+                            cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True, start_new_session=True)
+
+
+def assert_no_survivors(process):
+    """Every process the lab started is in its session: none may be left."""
+    with pytest.raises(ProcessLookupError):
+        os.killpg(process.pid, 0)
+
+
+@pytest.fixture(scope='module')
+def quick_lab(tmp_path_factory):
+    directory = tmp_path_factory.mktemp('lab')
+    env = {**os.environ, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
+    process = run_lab(['--quick', '--output', str(directory / 'report')], env=env,
+                      cwd=directory)
+    try:
+        output, _ = process.communicate(timeout=600)
+    finally:
+        if process.poll() is None:
+            os.killpg(process.pid, signal.SIGKILL)
+            process.wait()
+    return process, output, directory / 'report'
+
+
+def test_lab_writes_a_complete_report(quick_lab):
+    process, output, report = quick_lab
+    assert process.returncode == 0, output
+    assert_no_survivors(process)
+    page = (report / 'index.html').read_text()
+    for question in QUESTIONS:
+        section = re.search(rf'<section id="{question}">(.*?)</section>', page, re.S)
+        assert section, f'{question} missing'
+        assert re.search(r'\d', re.sub(r'<[^>]+>|Q\d+', '', section.group(1))), question
+    assert 'src="data:image/png;base64,' in page and 'figure missing' not in page
+    for name in ('open_loop', 'velocity_step', 'velocity_sine', 'position_p',
+                 'position_tachometer'):
+        assert (report / 'bags' / name / 'metadata.yaml').is_file()
+    assert (report / 'gains' / 'velocity_controller.yaml').is_file()
+
+
+def test_results_agree_with_the_report_and_the_bags(quick_lab):
+    _, _, report = quick_lab
+    results = json.loads((report / 'results.json').read_text())
+    page = (report / 'index.html').read_text()
+    models = results['Q5']['models']
+    step = models['step']
+    assert f'{step["k"]:.4g}' in page and f'{step["tau"] * 1e3:.4g}' in page
+    # re-identifying the recorded bag gives the reported numbers
+    again = pipeline.identify([read_recording(str(report / 'bags' / 'open_loop'))],
+                              validation_amplitude=2.5).models
+    for method, model in models.items():
+        assert again[method].k == pytest.approx(model['k'], rel=1e-9)
+        assert again[method].tau == pytest.approx(model['tau'], rel=1e-9)
+    assert max(results['Q5']['node_vs_offline_relative_difference'].values()) < 1e-9
+    # virtual PMS: k within 5 % of Table 1 (tach gain error +2 %, friction, saturation)
+    assert 0.95 * 168.28 < step['k'] < 1.05 * 168.28
+    assert 0.009 < step['tau'] < 0.012
+    assert results['Q16']['p'] == pytest.approx(1 / (4 * 0.5912 ** 2 * step['tau'] * step['k']),
+                                                rel=0.01)
+
+
+def test_interrupted_lab_stops_every_process(tmp_path):
+    env = {**os.environ, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
+    process = run_lab(['--quick', '--output', str(tmp_path / 'report')], env=env,
+                      cwd=tmp_path)
+    try:
+        for line in process.stdout:
+            if 'Q5-Q9' in line:  # the open-loop experiment's processes are running
+                break
+        process.send_signal(signal.SIGINT)
+        output = process.communicate(timeout=120)[0]
+    finally:
+        if process.poll() is None:
+            os.killpg(process.pid, signal.SIGKILL)
+            process.wait()
+    assert process.returncode == 130, output
+    assert 'interrupted' in output and 'Traceback' not in output
+    assert_no_survivors(process)
+    assert not Path(tmp_path / 'report' / 'index.html').exists()
