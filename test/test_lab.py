@@ -1,5 +1,7 @@
 """The whole lab as one command: report, results.json, bags, and no process left behind."""
 
+import base64
+import io
 import json
 import os
 import re
@@ -8,6 +10,7 @@ import subprocess
 from pathlib import Path
 
 import pytest
+from PIL import Image
 
 from pms_driver.processes import executable_path
 from pms_ident import pipeline
@@ -52,7 +55,11 @@ def test_lab_writes_a_complete_report(quick_lab):
         section = re.search(rf'<section id="{question}">(.*?)</section>', page, re.S)
         assert section, f'{question} missing'
         assert re.search(r'\d', re.sub(r'<[^>]+>|Q\d+', '', section.group(1))), question
-    assert 'src="data:image/png;base64,' in page and 'figure missing' not in page
+    assert 'figure missing' not in page
+    images = re.findall(r'src="data:image/png;base64,([^"]+)"', page)
+    assert len(images) >= 18
+    for data in images:  # every embedded figure decodes as a whole PNG
+        Image.open(io.BytesIO(base64.b64decode(data))).verify()
     for name in ('open_loop', 'velocity_step', 'velocity_sine', 'position_p',
                  'position_tachometer'):
         assert (report / 'bags' / name / 'metadata.yaml').is_file()
