@@ -17,9 +17,12 @@ predecessor: its dt is the ``sample_period`` parameter (only the first integral 
 i e dt depends on it, so a wrong hint costs one sample's worth of integral). A stamp older
 than the previous one (the driver restarted, a bag looped) resets the controller (integral
 and derivative history cleared, as at start-up) and uses ``sample_period`` again. A sample
-that does not carry a complete, finite reading is refused and NOT answered: holding the
-last voltage without a measurement would be unsafe, and the driver's watchdog drives 0 V
-after its ``command_timeout`` (in lockstep the driver steps on its ``lockstep_timeout``).
+with the previous sample's stamp is a duplicate of a sample already answered and is
+ignored: answering it again would, in lockstep, answer the driver's next sample ahead of
+time and leave every later command one sample late. A sample that does not carry a
+complete, finite reading is refused and NOT answered: holding the last voltage without a
+measurement would be unsafe, and the driver's watchdog drives 0 V after its
+``command_timeout`` (in lockstep the driver steps on its ``lockstep_timeout``).
 
 Enable and disable
 ------------------
@@ -284,7 +287,12 @@ class ControllerNode(Node):
                                       throttle_duration_sec=1.0)
             return
         stamp, position, velocity, effort = sample
-        dt = self._interval(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
+        stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        if stamp_ns == self._last_stamp_ns:
+            self.get_logger().warning(f'duplicate sample at {stamp:.9f} s: already answered, '
+                                      'not answered again', throttle_duration_sec=1.0)
+            return
+        dt = self._interval(stamp_ns)
         if self._enable_pending:
             self._pid.enable(output=effort)
             self._enable_pending = self._zero_pending = False
@@ -301,7 +309,7 @@ class ControllerNode(Node):
     def _interval(self, stamp_ns: int) -> float:
         """Return dt [s] since the previous sample; the nominal period after a restart."""
         last, self._last_stamp_ns = self._last_stamp_ns, stamp_ns
-        if last is not None and stamp_ns >= last:
+        if last is not None and stamp_ns > last:
             return (stamp_ns - last) * 1e-9
         if last is not None:
             self.get_logger().warning(

@@ -67,15 +67,17 @@ class Harness:
         self.probe.executor.remove_node(self.node)
         self.node.destroy_node()
 
-    def send(self, k, *, position=0.0, velocity=0.0, effort=0.0, answered=True,
-             stamp_ns=None):
-        """Publish sample k; wait for its state (and command); return the command or None."""
+    def publish(self, k, *, position=0.0, velocity=0.0, effort=0.0):
+        """Publish sample k (stamp k periods) without waiting."""
         msg = JointState(name=[interface.JOINT_NAME], position=[position], velocity=[velocity],
                          effort=[effort])
-        msg.header.stamp = interface.time_message(k * PERIOD_NS if stamp_ns is None
-                                                  else stamp_ns)
-        states, commands = len(self.states) + 1, len(self.commands) + answered
+        msg.header.stamp = interface.time_message(k * PERIOD_NS)
         self._samples.publish(msg)
+
+    def send(self, k, *, answered=True, **reading):
+        """Publish sample k; wait for its state (and command); return the command or None."""
+        states, commands = len(self.states) + 1, len(self.commands) + answered
+        self.publish(k, **reading)
         self.probe.spin_until(lambda: len(self.states) >= states
                               and len(self.commands) >= commands, timeout=10.0,
                               message=f'the answer to sample {k}')
@@ -249,13 +251,20 @@ def test_disable_enable_disable_between_samples_still_commands_zero_once(make_no
 def test_sample_without_a_finite_reading_is_not_answered(make_node):
     harness = make_node('velocity', setpoint=50.0, **PI)
     harness.send(0, velocity=0.0)
-    msg = JointState(name=[interface.JOINT_NAME], position=[0.0], velocity=[math.nan],
-                     effort=[0.0])
-    msg.header.stamp = interface.time_message(PERIOD_NS)
-    harness._samples.publish(msg)
+    harness.publish(1, velocity=math.nan)
     harness.send(2, velocity=0.0)  # in order after the refused one
     assert len(harness.commands) == 2 and len(harness.states) == 2
     assert harness.states[-1][COLUMN['dt']] == pytest.approx(2 * DT)
+
+
+def test_a_duplicate_sample_is_answered_once(make_node):
+    harness = make_node('velocity', setpoint=50.0, **PI)
+    harness.send(0, velocity=0.0)
+    harness.send(1, velocity=5.0)
+    harness.publish(1, velocity=5.0)
+    harness.send(2, velocity=9.0)  # in order after the duplicate
+    assert len(harness.commands) == 3 and len(harness.states) == 3
+    assert harness.states[-1][COLUMN['dt']] == pytest.approx(DT)
 
 
 def test_time_going_back_resets_the_controller(make_node):
