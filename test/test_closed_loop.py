@@ -1,0 +1,366 @@
+"""System tests of the closed loops: driver + controller processes, lockstep virtual PMS.
+
+The gains come from running the installed design CLI on the ideal first-order model
+(k = 168.28 rad/s per V, tau = 10.17 ms, the dominant pole); the position loop's also on
+the first-order model by the average residence time (:func:`residence_time_model`), as
+the dominant-pole design overshoots by 15 % instead of 10 % on the rig. Every run is
+lockstep at 1 kHz with ``lockstep_subscribers = 2`` (controller and this test's
+listener), so sample 0 reaches both and the run is deterministic for a seed; the setpoint
+step is the controller's ``setpoint`` parameter at launch: a step at sample 0 from rest.
+
+The runs are recorded with a deep reader queue (``ros_helpers.RECORDING_QOS``): a
+lockstep run outpaces the Python probe. Step metrics of the rig are computed from
+joint_states by :func:`measured_step_metrics` and printed next to the design tool's
+(linear, continuous) and those of discrete simulations (``simulate_discrete``, 1 kHz,
+clamp) on the first-order model and on the full Table-1 model; run with ``-s`` to see them.
+"""
+
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import control
+import numpy as np
+import pytest
+import yaml
+from std_msgs.msg import Float64MultiArray
+
+from pms_controllers.controller_node import STATE_FIELDS
+from pms_controllers.design import FirstOrderPlant, simulate_discrete
+from pms_controllers.pid import PidGains
+from pms_driver import interface
+from pms_driver.processes import executable_path
+from pms_sim import model as motor_model
+from pms_sim.first_order import FirstOrderModel, save_model
+from pms_sim.parameters import preset
+from pms_sim.simulator import MotorSimulator
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from ros_helpers import (RECORDING_QOS, CommandRelay, Listener, TopicRecorder,  # noqa: E402
+                         get_parameter, set_parameters)
+
+MODEL = FirstOrderModel(k=168.28, tau=0.01017, method='dominant_pole')
+RATE = 1000.0
+DT = 1.0 / RATE
+
+
+def residence_time_model():
+    """Return the first-order model of the sampled Table-1 plant by its residence time.
+
+    The dominant-pole approximation drops the electrical pole (-862 rad/s) and the
+    zero-order hold; with the rig's 0.2 ms computation delay that is about 6 degrees of
+    phase at the position loop's 60 rad/s crossover, and the designed 10 % overshoot
+    becomes about 15 % on the rig (14.8 % even on the ideal preset). Matching the first
+    moment instead keeps those lags in tau: for G = b0 / (s^2 + a1 s + a0) the average
+    residence time is a1 / a0 (the sum of the two time constants, 11.33 ms), plus T/2 for
+    the hold: tau = 11.83 ms.
+    """
+    _, a1, a0 = motor_model.transfer_function().den[0][0]
+    return FirstOrderModel(k=MODEL.k, tau=a1 / a0 + DT / 2.0, method='residence_time')
+
+
+RIG_MODEL = residence_time_model()
+RIG = preset('virtual_pms').effects
+VELOCITY_STEP = 1000.0 * 2.0 * math.pi / 60.0  # 1000 rpm [rad/s], the design's step
+#: Smoothing of the tachometer for the metrics: one ripple period at 1000 rpm (5 ms).
+TACH_WINDOW = 2.0 * math.pi / (RIG.tach_ripple_cycles * VELOCITY_STEP)
+POSITION_STEP = 3.0  # [rad]: keeps Kp r within the 2.5 V clamp for both position designs
+COLUMN = {name: index for index, name in enumerate(STATE_FIELDS)}
+
+
+def measured_step_metrics(t, y, *, initial=0.0, window=0.0, final_window=0.1):
+    """Return step metrics (python-control ``step_info``) of a measured step response.
+
+    Noise handling: the final value is the mean of the raw samples over the last
+    ``final_window`` [s], and the 2 % settling band and the overshoot are taken against
+    it; before ``step_info`` the samples are smoothed by a centred moving average of
+    ``window`` [s] (one tachometer ripple period removes the ripple and divides the white
+    noise by the square root of the window length; 0 = no smoothing).
+
+    Parameters
+    ----------
+    t : array_like
+        Sample times [s]; the step is at ``t[0]``, samples evenly spaced.
+    y : array_like
+        Measured output [unit of the loop].
+    initial : float
+        Output before the step [unit of the loop].
+    window : float
+        Moving-average length [s] (rounded to an odd number of samples).
+    final_window : float
+        Span at the end of the record that defines the final value [s].
+
+    Returns
+    -------
+    dict
+        ``step_info``'s keys: RiseTime (10-90 %), SettlingTime (2 %) [s], Overshoot,
+        Undershoot [%], Peak, PeakTime, SteadyStateValue (relative to ``initial``) ...
+    """
+    t = np.asarray(t, dtype=float) - t[0]
+    y = np.asarray(y, dtype=float) - initial
+    dt = t[1] - t[0]
+    final = float(np.mean(y[t >= t[-1] - final_window]))
+    half = int(round(window / dt)) // 2
+    if half > 0:
+        y = np.convolve(y, np.ones(2 * half + 1) / (2 * half + 1), mode='valid')
+        t = t[half:len(t) - half]
+    return control.step_info(y, timepts=t, yfinal=final, SettlingTimeThreshold=0.02,
+                             RiseTimeLimits=(0.1, 0.9))
+
+
+def run_design(directory, model):
+    """Run the installed design CLI on ``model``; return (directory, design.yaml numbers)."""
+    model_file = save_model(model, directory / 'model.yaml')
+    subprocess.run([str(executable_path('pms_controllers', 'design')), '--model',
+                    str(model_file), '--output', str(directory)], check=True,
+                   capture_output=True, text=True)
+    return directory, yaml.safe_load((directory / 'design.yaml').read_text())
+
+
+@pytest.fixture(scope='module')
+def design(tmp_path_factory):
+    """Design for MODEL (the dominant-pole approximation, as config/ holds it)."""
+    return run_design(tmp_path_factory.mktemp('design'), MODEL)
+
+
+@pytest.fixture(scope='module')
+def rig_design(tmp_path_factory):
+    """Design for RIG_MODEL (average residence time of the sampled plant)."""
+    return run_design(tmp_path_factory.mktemp('rig_design'), RIG_MODEL)
+
+
+def gains_file(directory, loop):
+    return directory / f'{loop}_controller.yaml'
+
+
+def file_gains(path, **overrides):
+    values = yaml.safe_load(Path(path).read_text())['/**']['ros__parameters']
+    return PidGains(**{**values, **overrides})
+
+
+def driver_params(**overrides):
+    params = {'time_mode': 'lockstep', 'preset': 'virtual_pms', 'rate_hz': RATE, 'seed': 3,
+              'lockstep_timeout': 5.0, 'lockstep_subscribers': 2}
+    params.update(overrides)
+    return params
+
+
+class LoopRun:
+    """A controller and the lockstep driver, recorded by this test.
+
+    With ``hold`` the controller's voltage_command is remapped to a :class:`CommandRelay`
+    that keeps the answer to sample ``hold`` back. Stop it with :meth:`stop` before the
+    next run.
+    """
+
+    def __init__(self, launch, ros_node, executable, *, params, param_files=(), driver=None,
+                 hold=None):
+        self.listener = Listener(ros_node, qos=RECORDING_QOS)
+        self.states = TopicRecorder(ros_node, Float64MultiArray, f'/{executable}/state',
+                                    RECORDING_QOS, convert=lambda msg: np.array(msg.data))
+        self.relay = CommandRelay(ros_node, hold=hold) if hold is not None else None
+        remap = {interface.VOLTAGE_COMMAND: CommandRelay.TOPIC} if self.relay else None
+        self.controller = launch('pms_controllers', executable,
+                                 params={'sample_period': DT, **params},
+                                 param_files=param_files, remap=remap)
+        self.states.wait_for_publisher()
+        self.driver = launch('pms_driver', 'driver', params=driver_params(**(driver or {})))
+
+    def samples(self):
+        """Return the joint_states samples so far, each sample instant once.
+
+        The driver may publish sample 0 more than once (its lockstep start timer can fire
+        again after destroy_timer); the controller answers each stamp once, so the copies
+        change nothing but the listener's count.
+        """
+        data = np.array(self.listener.samples).reshape(-1, 4)
+        return data[np.diff(data[:, 0], prepend=-np.inf) > 0.0]
+
+    def collect(self, samples):
+        """Return the first ``samples`` joint_states samples and the ~/state rows of them."""
+        self.listener.probe.spin_until(lambda: len(self.samples()) >= samples, timeout=60.0,
+                                       message=f'{samples} joint_states samples')
+        data = self.samples()[:samples]
+        rows = self.states.wait_for(samples)
+        assert np.array_equal(rows[:, COLUMN['stamp']], data[:, 0])
+        return data, rows
+
+    def stop(self):
+        """Stop the driver, then the controller, and the test's endpoints."""
+        self.driver.stop()
+        self.controller.stop()
+        for endpoint in (self.listener, self.states, self.relay):
+            if endpoint is not None:
+                endpoint.close()
+
+
+def step_run(launch, ros_node, executable, *, samples, params, param_files):
+    """Run a step from rest; return its samples and ~/state rows."""
+    run = LoopRun(launch, ros_node, executable, params=params, param_files=param_files)
+    try:
+        return run.collect(samples)
+    finally:
+        run.stop()
+
+
+def table1_plant():
+    """Return a plant step function of the full Table-1 model (pms_sim, ideal preset)."""
+    simulator = MotorSimulator(preset('ideal'), sample_time=DT)
+    simulator.reset()
+
+    def plant(voltage, dt):
+        sample = simulator.step(voltage)
+        return sample.position, sample.velocity
+
+    return plant
+
+
+def simulations(gains, *, loop, step, samples):
+    """Simulate ``gains`` in discrete time (1 kHz, clamp); return the report rows."""
+    rows = []
+    for name, plant in (('sim: first order, 1 kHz', FirstOrderPlant(MODEL)),
+                        ('sim: Table 1 (ideal preset), 1 kHz', table1_plant())):
+        response = simulate_discrete(gains=gains, plant=plant, setpoint=np.full(samples, step),
+                                     sample_time=DT, loop=loop)
+        rows.append((name, measured_step_metrics(response.t, response.output)))
+    return rows
+
+
+def print_table(title, rows):
+    print(f'\n{title}')
+    print(f'  {"":34s} {"OS %":>7s} {"Tr [s]":>8s} {"Ts 2% [s]":>9s}')
+    for name, metrics in rows:
+        overshoot = metrics.get('Overshoot', metrics.get('overshoot'))
+        rise = metrics.get('RiseTime', metrics.get('rise_time'))
+        settling = metrics.get('SettlingTime', metrics.get('settling_time'))
+        print(f'  {name:34s} {overshoot:7.2f} {rise:8.4f} {settling:9.4f}')
+
+
+def test_velocity_step_meets_the_pi_specification(design, launch, ros_node):
+    directory, numbers = design
+    samples = 700
+    data, rows = step_run(
+        launch, ros_node, 'velocity_controller', samples=samples,
+        params={'setpoint': VELOCITY_STEP}, param_files=[gains_file(directory, 'velocity')])
+    rig = measured_step_metrics(data[:, 0], data[:, 2], window=TACH_WINDOW)
+    pi = numbers['velocity_pi']
+    sims = simulations(file_gains(gains_file(directory, 'velocity')), loop='velocity',
+                       step=VELOCITY_STEP, samples=samples)
+    print_table(f'velocity PI step {VELOCITY_STEP:.4g} rad/s (p {pi["p"]:.4g}, i {pi["i"]:.4g},'
+                f' b {pi["setpoint_weight"]:.3g})',
+                [('design (linear)', pi['metrics'][f'b={pi["setpoint_weight"]:.3g}']), *sims,
+                 ('rig (virtual_pms, lockstep)', rig)])
+    assert rig['Overshoot'] < pi['max_overshoot']
+    assert rig['SettlingTime'] < pi['max_settling_time']
+    # the loop regulates the tachometer reading to the setpoint (integral action)
+    assert rig['SteadyStateValue'] == pytest.approx(VELOCITY_STEP, abs=RIG.tach_noise)
+    # every sample was answered: the command of sample k is the effort of sample k + 1
+    assert np.array_equal(data[1:, 3], rows[:-1, COLUMN['output']])
+
+
+def test_position_step_p_overshoot_and_tachometer_feedback(design, rig_design, launch,
+                                                           ros_node):
+    samples = 400
+    runs = {}
+    # P alone is the P design with d = 0 over the P + tachometer parameter file; the
+    # dominant-pole P design runs for the report (it overshoots by the neglected lags)
+    cases = (('P', rig_design, 'position_p'),
+             ('P + tachometer', rig_design, 'position_tachometer'),
+             ('P, dominant-pole design', design, 'position_p'))
+    for label, (directory, numbers), key in cases:
+        gains = numbers[key]
+        overrides = {'p': gains['p'], 'd': 0.0} if key == 'position_p' else {}
+        data, _ = step_run(
+            launch, ros_node, 'position_controller', samples=samples,
+            params={'setpoint': POSITION_STEP, **overrides},
+            param_files=[gains_file(directory, 'position')])
+        runs[label] = rig = measured_step_metrics(data[:, 0], data[:, 1])
+        sims = simulations(file_gains(gains_file(directory, 'position'), **overrides),
+                           loop='position', step=POSITION_STEP, samples=samples)
+        print_table(f'position {label} step {POSITION_STEP:g} rad (model tau '
+                    f'{numbers["model"]["tau"]:.5g} s; p {gains["p"]:.4g}, '
+                    f'd {gains.get("d", 0.0):.3g})',
+                    [('design (linear)', gains['metrics']), *sims,
+                     ('rig (virtual_pms, lockstep)', rig)])
+    p, tacho = runs['P'], runs['P + tachometer']
+    assert p['Overshoot'] == pytest.approx(rig_design[1]['position_p']['overshoot_target'],
+                                           abs=2.0)
+    assert tacho['Overshoot'] < p['Overshoot'] - 2.0
+    # the design equalises the rise times; on the rig allow one sample of difference
+    assert tacho['RiseTime'] <= p['RiseTime'] + DT
+
+
+def test_gain_change_acts_on_the_next_sample_without_a_jump(design, launch, ros_node):
+    directory, _ = design
+    hold, samples = 300, 400
+    old = file_gains(gains_file(directory, 'velocity'))
+    # the driver cannot step while the answer to sample `hold` is kept back
+    run = LoopRun(launch, ros_node, 'velocity_controller', params={'setpoint': 50.0},
+                  param_files=[gains_file(directory, 'velocity')], hold=hold)
+    run.relay.wait_held()
+    for values, words in [({'p': -1.0}, 'p'), ({'p': math.nan}, 'p'),
+                          ({'u_clamp_min': 2.5}, 'u_clamp_min'),
+                          ({'u_clamp_max': -2.5}, 'u_clamp_max'),
+                          ({'antiwindup_strategy': 'bogus'}, 'antiwindup_strategy'),
+                          ({'setpoint': math.inf}, 'setpoint')]:
+        result, = set_parameters(ros_node, 'velocity_controller', **values)
+        assert not result.successful and words in result.reason, (values, result.reason)
+    result, = set_parameters(ros_node, 'velocity_controller', p=2.0 * old.p)
+    assert result.successful
+    assert get_parameter(ros_node, 'velocity_controller', 'p') == 2.0 * old.p
+    run.relay.release()
+    data, rows = run.collect(samples)
+    run.stop()
+    weighted = old.setpoint_weight * rows[:, COLUMN['setpoint']] - rows[:, COLUMN['measurement']]
+    effective_p = rows[:, COLUMN['p_term']] / weighted
+    assert np.allclose(effective_p[:hold + 1], old.p, rtol=1e-12)
+    assert np.allclose(effective_p[hold + 1:], 2.0 * old.p, rtol=1e-12)
+    # no jump: the step of the output at the change is within the sample-to-sample
+    # variation the tachometer noise causes before it; without the bumpless transfer it
+    # would be p (b r - y), about 0.3 V here
+    output = rows[:, COLUMN['output']]
+    noise_steps = np.abs(np.diff(output[hold - 100:hold + 1]))
+    jump = old.p * np.mean(weighted[hold - 100:hold + 1])
+    assert abs(output[hold + 1] - output[hold]) <= noise_steps.max() < abs(jump)
+    # the driver applied what the controller computed, one sample later
+    assert np.array_equal(data[1:, 3], output[:-1])
+
+
+def test_back_calculation_cuts_the_overshoot_of_a_saturated_start(design, launch, ros_node):
+    directory, _ = design
+    samples, step = 300, 300.0  # 300 rad/s needs 1.8 V, the first samples ask for > 2.5 V
+    overshoot = {}
+    for strategy in ('none', 'back_calculation'):
+        data, rows = step_run(
+            launch, ros_node, 'velocity_controller', samples=samples,
+            params={'setpoint': step, 'antiwindup_strategy': strategy},
+            param_files=[gains_file(directory, 'velocity')])
+        assert rows[0, COLUMN['saturated']] == 1.0
+        overshoot[strategy] = measured_step_metrics(data[:, 0], data[:, 2],
+                                                    window=TACH_WINDOW)['Overshoot']
+    print(f'\nvelocity step {step:g} rad/s from rest, clamp 2.5 V: overshoot '
+          f'{overshoot["none"]:.2f} % without anti-windup, '
+          f'{overshoot["back_calculation"]:.2f} % with back-calculation')
+    assert overshoot['back_calculation'] < 0.5 * overshoot['none']
+
+
+def test_killed_controller_trips_the_driver_watchdog(design, launch, ros_node):
+    directory, _ = design
+    command_timeout = 0.05
+    run = LoopRun(launch, ros_node, 'velocity_controller', params={'setpoint': VELOCITY_STEP},
+                  param_files=[gains_file(directory, 'velocity')],
+                  driver={'command_timeout': command_timeout})
+    run.collect(200)
+    # without the controller the driver steps on its lockstep timeout: make that short
+    result, = set_parameters(ros_node, 'pms_driver', lockstep_timeout=0.005)
+    assert result.successful
+    run.controller.kill()
+    ros_node.spin_until(lambda: run.listener.samples[-1][3] == 0.0,
+                        message='effort back at 0 V')
+    data = run.samples()
+    assert np.allclose(np.diff(data[:, 0]), DT)  # no sample missed
+    last_commanded = data[data[:, 3] != 0.0][-1, 0]
+    first_zero = data[(data[:, 0] > last_commanded) & (data[:, 3] == 0.0)][0, 0]
+    assert first_zero - last_commanded <= command_timeout + DT + 1e-9
+    run.stop()
