@@ -1,0 +1,294 @@
+"""``ros2 run pms_ident recorder``: record topics into an MCAP rosbag2 bag (SPEC section 3).
+
+What ``ros2 bag record -s mcap`` does on Jazzy, for the lab's topics: every topic of the
+``topics`` parameter is subscribed once it has a publisher (the graph is polled every
+0.1 s), as its publishers' type, with ``raw=True`` so the serialized CDR bytes go into the
+bag as they arrived. The bag stores, per topic, the publishers' offered QoS profiles and the
+type hash they report, and per message the receive time as log time and the publisher's
+source timestamp as publish time. Receive time is, as in rosbag2, the middleware's reception
+timestamp (system time, unaffected by how late the executor runs the callback), or the node's
+clock when the callback runs if the node has ``use_sim_time`` (decided at start-up).
+
+QoS
+---
+As rosbag2's recorder: the subscription is reliable if every publisher offers reliable
+(best effort otherwise), transient local if every publisher offers it (volatile otherwise);
+keep last ``QUEUE_DEPTH`` messages, 1 s at 1 kHz, so a short stall of the recorder loses
+nothing.
+
+Stopping
+--------
+SIGINT: the messages already received are taken and written, then the bag is closed
+(``metadata.yaml`` with the final counts). SIGKILL: the bag core flushes every chunk, so
+the project's reader recovers every message up to the last completed chunk (at most
+``chunk_size`` bytes of messages are lost).
+"""
+
+from __future__ import annotations
+
+import datetime
+import importlib
+import inspect
+from collections.abc import Callable
+from typing import Any
+
+import yaml
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
+from rclpy.topic_endpoint_info import TopicEndpointInfo
+
+from pms_driver.node_tools import Param, ParameterBinding, StartupError, run_node
+from pms_ident.bag import BagWriter, make_qos_profile
+from pms_ident.bag.mcap_file import DEFAULT_CHUNK_SIZE
+from pms_ident.errors import BagError
+from pms_ident.segments import SEGMENTS_TOPIC
+
+__all__ = ['DEFAULT_TOPICS', 'QUEUE_DEPTH', 'RecorderNode', 'default_output', 'recorder_params',
+           'message_class', 'offered_profile', 'parse_custom_data', 'subscription_qos', 'main']
+
+#: What a lab experiment needs: samples, commands and segment marks (relative names).
+DEFAULT_TOPICS = ('joint_states', 'voltage_command', SEGMENTS_TOPIC)
+#: Subscription history depth [messages].
+QUEUE_DEPTH = 1000
+#: How often the graph is polled for publishers of topics not yet recorded [s].
+DISCOVERY_PERIOD = 0.1
+
+
+def default_output(now: datetime.datetime | None = None) -> str:
+    """Return ``rosbag2_YYYY_MM_DD-HH_MM_SS`` (local time), the name ros2 bag record uses."""
+    return (now or datetime.datetime.now()).strftime('rosbag2_%Y_%m_%d-%H_%M_%S')
+
+
+def recorder_params() -> tuple[Param, ...]:
+    """Return the recorder's parameters (the output default is the start time)."""
+    return (
+        Param('topics', list(DEFAULT_TOPICS), 'topics to record; relative names are resolved '
+              'in the node namespace (e.g. add /diagnostics)', read_only=True),
+        Param('output', default_output(), 'bag directory to create (must not exist)',
+              read_only=True),
+        Param('custom_data', '', 'YAML mapping stored as the bag metadata custom_data '
+              '(e.g. the experiment program and node parameters)', read_only=True),
+        Param('chunk_size', DEFAULT_CHUNK_SIZE, 'MCAP chunk size [bytes]; a crash loses at '
+              'most the open chunk', limits=(1, 2**31 - 1), read_only=True),
+    )
+
+
+def parse_custom_data(text: str) -> dict[str, str]:
+    r"""Parse the ``custom_data`` parameter into the str-to-str map a bag stores.
+
+    Parameters
+    ----------
+    text : str
+        A YAML mapping, or empty for none. String values are kept as they are; other values
+        (numbers, lists, nested mappings) are stored as their YAML text.
+
+    Returns
+    -------
+    dict of str to str
+        The custom data.
+
+    Raises
+    ------
+    ValueError
+        The text is not YAML or not a mapping.
+
+    Examples
+    --------
+    >>> parse_custom_data('program: steps\nrate_hz: 1000.0')
+    {'program': 'steps', 'rate_hz': '1000.0'}
+    """
+    if not text.strip():
+        return {}
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as error:
+        raise ValueError(f'custom_data is not YAML: {" ".join(str(error).split())}') from None
+    if not isinstance(data, dict):
+        raise ValueError(f'custom_data must be a YAML mapping, got {type(data).__name__}')
+    return {str(key): value if isinstance(value, str)
+            else yaml.safe_dump(value, default_flow_style=True).strip().removesuffix('\n...')
+            for key, value in data.items()}
+
+
+def message_class(type_name: str) -> type:
+    """Import the Python class of a message type.
+
+    Parameters
+    ----------
+    type_name : str
+        ``pkg/msg/Type``, e.g. ``sensor_msgs/msg/JointState``.
+
+    Returns
+    -------
+    type
+        The generated message class.
+
+    Raises
+    ------
+    ValueError
+        The name is malformed or the type is not installed.
+    """
+    package, _, name = type_name.rpartition('/')
+    try:
+        return getattr(importlib.import_module(package.replace('/', '.')), name)
+    except (ImportError, AttributeError, ValueError):
+        raise ValueError(f'message type {type_name!r} is not installed') from None
+
+
+def offered_profile(qos: QoSProfile) -> dict[str, Any]:
+    """Convert a publisher's QoS (from ``get_publishers_info_by_topic``) to a bag profile."""
+    return make_qos_profile(
+        history=qos.history.name.lower(),
+        depth=qos.depth,
+        reliability=qos.reliability.name.lower(),
+        durability=qos.durability.name.lower(),
+        deadline_ns=qos.deadline.nanoseconds,
+        lifespan_ns=qos.lifespan.nanoseconds,
+        liveliness=qos.liveliness.name.lower(),
+        liveliness_lease_duration_ns=qos.liveliness_lease_duration.nanoseconds,
+        avoid_ros_namespace_conventions=qos.avoid_ros_namespace_conventions)
+
+
+def subscription_qos(offers: list[QoSProfile]) -> QoSProfile:
+    """Return a QoS that matches every offer and is as strong as all of them allow.
+
+    Reliable only if every publisher is reliable, transient local only if every publisher
+    is (a stronger request would not match the others); keep last ``QUEUE_DEPTH``.
+    """
+    reliable = all(q.reliability == ReliabilityPolicy.RELIABLE for q in offers)
+    transient = all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offers)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=QUEUE_DEPTH,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=(DurabilityPolicy.TRANSIENT_LOCAL if transient
+                    else DurabilityPolicy.VOLATILE))
+
+
+class _MessageInfoCallback:
+    """A subscription callback taking ``(message, message_info)`` under every executor.
+
+    rclpy picks the two-argument form by the callback's signature. The Jazzy
+    ``EventsExecutor`` then passes the ``(message, info)`` tuple as one argument (its
+    ``HandleSubscriptionReady`` calls ``callback(msg_info)``) where the other executors pass
+    two, so this callable declares two parameters and accepts both.
+    """
+
+    __signature__ = inspect.Signature([
+        inspect.Parameter('message', inspect.Parameter.POSITIONAL_ONLY),
+        inspect.Parameter('info', inspect.Parameter.POSITIONAL_ONLY)])
+
+    def __init__(self, handler: Callable[[bytes, dict], None]) -> None:
+        self._handler = handler
+
+    def __call__(self, *args: Any) -> None:
+        message, info = args if len(args) == 2 else args[0]
+        self._handler(message, info)
+
+
+class RecorderNode(Node):
+    """Subscribe to the configured topics as their publishers appear; write a bag."""
+
+    def __init__(self) -> None:
+        super().__init__('recorder')
+        self._params = ParameterBinding(self, recorder_params())
+        values = self._params.values
+        topics = [self.resolve_topic_name(name) for name in values['topics'] or () if name]
+        if not topics:
+            raise StartupError('parameter topics is empty: nothing to record')
+        try:
+            custom_data = parse_custom_data(values['custom_data'])
+        except ValueError as error:
+            raise StartupError(f'parameter {error}') from None
+        try:
+            self._bag = BagWriter(values['output'], custom_data=custom_data,
+                                  chunk_size=values['chunk_size'])
+        except BagError as error:
+            raise StartupError(str(error)) from None
+        self._pending = list(dict.fromkeys(topics))
+        self._recorded: dict[str, Any] = {}
+        self._counts: dict[str, int] = {}
+        self._sim_time = self.get_parameter('use_sim_time').value
+        self.get_logger().info(
+            f'recording into {self._bag.path} (log time: '
+            f'{"sim time" if self._sim_time else "reception time"}): waiting for publishers '
+            f'of {", ".join(self._pending)}')
+        # a steady clock: discovery must go on under use_sim_time before any /clock arrives
+        self._discovery = self.create_timer(DISCOVERY_PERIOD, self._discover,
+                                            clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._discover()
+
+    def _discover(self) -> None:
+        for topic in list(self._pending):
+            publishers = self.get_publishers_info_by_topic(topic)
+            if publishers:
+                self._pending.remove(topic)
+                self._subscribe(topic, publishers)
+        if not self._pending:
+            self.destroy_timer(self._discovery)
+
+    def _subscribe(self, topic: str, publishers: list[TopicEndpointInfo]) -> None:
+        type_name = publishers[0].topic_type
+        others = sorted({p.topic_type for p in publishers} - {type_name})
+        if others:
+            self.get_logger().warning(f'{topic}: publishers of several types; recording '
+                                      f'{type_name}, not {", ".join(others)}')
+        publishers = [p for p in publishers if p.topic_type == type_name]
+        offers = [p.qos_profile for p in publishers]
+        type_hash = str(publishers[0].topic_type_hash)
+        try:
+            msg_type = message_class(type_name)
+            self._bag.add_topic(
+                topic, type_name, offered_qos_profiles=[offered_profile(q) for q in offers],
+                type_hash=type_hash if type_hash.startswith('RIHS') else None)
+        except (ValueError, BagError) as error:
+            self.get_logger().error(f'{topic}: not recorded: {error}')
+            return
+        qos = subscription_qos(offers)
+        self._counts[topic] = 0
+        self._recorded[topic] = self.create_subscription(
+            msg_type, topic, _MessageInfoCallback(self._writer(topic)), qos, raw=True)
+        self.get_logger().info(
+            f'recording {topic} [{type_name}] from {len(publishers)} publisher(s), '
+            f'{qos.reliability.name.lower()}, {qos.durability.name.lower()}')
+
+    def _writer(self, topic: str) -> Callable[[bytes, dict], None]:
+        bag, clock, counts, sim_time = self._bag, self.get_clock(), self._counts, self._sim_time
+
+        def write(data: bytes, info: dict) -> None:
+            received = 0 if sim_time else info['received_timestamp']
+            bag.write(topic, data, log_time_ns=received or clock.now().nanoseconds,
+                      publish_time_ns=info['source_timestamp'])
+            counts[topic] += 1
+        return write
+
+    def _drain(self) -> None:
+        """Write what the subscriptions received but were not yet called back for."""
+        for topic, subscription in self._recorded.items():
+            write = self._writer(topic)
+            with subscription.handle:
+                while (taken := subscription.handle.take_message(
+                        subscription.msg_type, True)) is not None:
+                    write(*taken)
+
+    def on_exit(self) -> None:
+        """Write the messages still queued, close the bag and log what it holds."""
+        try:
+            self._drain()
+        except Exception as error:  # the middleware may be gone already: close anyway
+            self.get_logger().warning(f'messages still queued were not written: {error}')
+        self._bag.close()
+        counts = ', '.join(f'{topic} {count}' for topic, count in self._counts.items())
+        self.get_logger().info(
+            f'bag {self._bag.path} closed: {sum(self._counts.values())} messages'
+            f'{" (" + counts + ")" if counts else ""}'
+            f'{"; never published: " + ", ".join(self._pending) if self._pending else ""}')
+
+
+def main(args: list[str] | None = None) -> int:
+    """Run the recorder node."""
+    return run_node(RecorderNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
