@@ -5,14 +5,15 @@ epoch]. :class:`PlaybackClock` maps bag time to a monotonic time at a rate, and 
 resume and change rate without a jump in bag time (like rosbag2's ``TimeControllerClock``).
 :class:`Playback` walks the messages in log-time order and hands each one to a
 :class:`Sink` when the monotonic clock reaches its instant: a message whose log time is
-``dt`` after the first one goes out ``dt / rate`` after the start (the call of
-:meth:`Playback.run`), so the recorded spacing is kept. A message that is late (the sink was
-slow) goes out at once; none is skipped. The ``/clock`` it reports is the bag time: at a
-fixed wall-clock rate (``clock_rate_hz``, also while paused, frozen), and/or just before
-each message with that message's log time.
+``dt`` after the first one goes out ``dt / rate`` after it, so the recorded spacing is
+kept; the first goes out as soon as :meth:`Playback.run` has read it. A message that is late
+(the sink was slow) goes out at once; none is skipped. The ``/clock`` it reports is the bag
+time: at a fixed wall-clock rate (``clock_rate_hz``, also while paused, frozen), and/or
+just before each message with that message's log time.
 
-``pms_ident player`` runs :meth:`Playback.run` in its own thread and calls
-:meth:`~Playback.pause`, :meth:`~Playback.resume` and :meth:`~Playback.set_rate` from its
+The bag is read ahead by another thread (:func:`read_ahead`), so parsing a chunk does not
+hold the schedule up. ``pms_ident player`` runs :meth:`Playback.run` in its own thread and
+calls :meth:`~Playback.pause`, :meth:`~Playback.resume` and :meth:`~Playback.set_rate` from its
 service and parameter callbacks.
 """
 
@@ -20,20 +21,25 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import queue
 import threading
 import time
-from collections.abc import Callable, Iterable
-from typing import Protocol
+from collections.abc import Callable, Iterable, Iterator
+from typing import Protocol, TypeVar
 
-from pms_ident.bag.storage import BagMessage
+from pms_ident.bag import BagMessage
 
 __all__ = ['MAX_RATE', 'MAX_CLOCK_RATE_HZ', 'PlaybackOptions', 'check_rate', 'PlaybackClock',
-           'Sink', 'Timeline', 'MonotonicTimeline', 'Playback']
+           'read_ahead', 'Sink', 'Timeline', 'MonotonicTimeline', 'Playback']
 
 #: Highest playback rate accepted [1].
 MAX_RATE = 1000.0
 #: Highest /clock publication rate accepted [Hz].
 MAX_CLOCK_RATE_HZ = 10_000.0
+# How often a read-ahead thread blocked on a full buffer checks that it is still wanted [s].
+_READ_AHEAD_POLL = 0.1
+
+T = TypeVar('T')
 
 
 @dataclasses.dataclass(frozen=True)
@@ -175,6 +181,68 @@ class PlaybackClock:
         self._since = now_ns
 
 
+def read_ahead(messages: Iterable[T], *, size: int) -> Iterator[T]:
+    """Iterate over ``messages`` read by a background thread, up to ``size`` ahead.
+
+    Reading a bag is bursty (a whole MCAP chunk is parsed at once, some 30 ms for 768 KiB);
+    the buffer lets a player keep its schedule meanwhile, as rosbag2's read-ahead queue.
+
+    Parameters
+    ----------
+    messages : iterable
+        The source; it is iterated in the background thread only.
+    size : int
+        Items buffered at most [1].
+
+    Returns
+    -------
+    iterator
+        The items in order. An exception of the source is raised here, after the items
+        before it. Closing the iterator (or dropping it) stops the thread.
+    """
+    buffer: queue.Queue = queue.Queue(maxsize=size)
+    stop = threading.Event()
+
+    def put(item: object) -> bool:
+        while not stop.is_set():
+            try:
+                buffer.put(item, timeout=_READ_AHEAD_POLL)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def produce() -> None:
+        source = iter(messages)
+        try:
+            for item in source:
+                if not put(item):
+                    return
+            put(_End(None))
+        except Exception as error:  # handed to the consumer, raised there
+            put(_End(error))
+        finally:
+            close = getattr(source, 'close', None)
+            if close is not None:
+                close()
+
+    threading.Thread(target=produce, name='read-ahead', daemon=True).start()
+    try:
+        while not isinstance(item := buffer.get(), _End):
+            yield item
+        if item.error is not None:
+            raise item.error
+    finally:
+        stop.set()
+
+
+@dataclasses.dataclass(frozen=True)
+class _End:
+    """End of a read-ahead source, with the exception that ended it if any."""
+
+    error: Exception | None
+
+
 class Sink(Protocol):
     """Where a playback sends messages and clock values."""
 
@@ -298,32 +366,42 @@ class Playback:
     def run(self) -> bool:
         """Play until the last message (of the last pass, without loop) or :meth:`stop`.
 
+        Each pass reads its first message before its start instant is fixed, so the time
+        it takes to open the bag (or to skip ``start_offset``) does not delay the rest.
+
         Returns
         -------
         bool
             True if the playback ended by itself, False if it was stopped.
         """
-        with self._condition:
-            now = self._timeline.now_ns()
-            self._next_tick_ns = now
-            self._clock.jump(self._start_ns, now)
+        first_pass = True
         while True:
             self.passes += 1
-            for message in self._messages():
-                if message.log_time_ns < self._start_ns:
-                    continue
-                if not self._wait_until(message.log_time_ns):
-                    return False
-                if self._options.clock_per_message:
-                    self._sink.publish_clock(message.log_time_ns)
-                self._sink.publish(message)
-                self.published += 1
+            messages = iter(self._messages())
+            try:
+                message = next((m for m in messages if m.log_time_ns >= self._start_ns), None)
+                with self._condition:
+                    if self._stopped:
+                        return False
+                    now = self._timeline.now_ns()
+                    self._clock.jump(self._start_ns, now)
+                    if first_pass:
+                        self._next_tick_ns = now
+                first_pass = False
+                while message is not None:
+                    if not self._wait_until(message.log_time_ns):
+                        return False
+                    if self._options.clock_per_message:
+                        self._sink.publish_clock(message.log_time_ns)
+                    self._sink.publish(message)
+                    self.published += 1
+                    message = next(messages, None)
+            finally:
+                close = getattr(messages, 'close', None)
+                if close is not None:
+                    close()
             if not self._options.loop:
                 return True
-            with self._condition:
-                if self._stopped:
-                    return False
-                self._clock.jump(self._start_ns, self._timeline.now_ns())
 
     def _set_paused(self, paused: bool) -> bool:
         with self._condition:

@@ -5,7 +5,7 @@ import threading
 import pytest
 
 from pms_ident.bag import BagMessage
-from pms_ident.playback import Playback, PlaybackClock, PlaybackOptions
+from pms_ident.playback import Playback, PlaybackClock, PlaybackOptions, read_ahead
 
 MS = 1_000_000  # [ns]
 # First log time of the simulated bag [ns since the epoch].
@@ -247,3 +247,51 @@ def test_timing_counts_from_run_not_from_construction():
     timeline.now = 50 * MS  # e.g. the player waited for subscribers
     playback.run()
     assert [t for t, _ in sink.messages] == [50 * MS, 52 * MS]
+
+
+def test_read_ahead_yields_everything_in_order_then_the_source_error():
+    def source():
+        yield from range(50)
+        raise ValueError('damaged chunk')
+
+    items = []
+    with pytest.raises(ValueError, match='damaged chunk'):
+        for item in read_ahead(source(), size=4):
+            items.append(item)
+    assert items == list(range(50))
+
+
+def test_closing_a_read_ahead_stops_its_thread_and_closes_the_source():
+    closed = threading.Event()
+
+    def endless():
+        try:
+            while True:
+                yield 0
+        finally:
+            closed.set()
+
+    iterator = read_ahead(endless(), size=2)
+    assert next(iterator) == 0
+    iterator.close()
+    assert closed.wait(timeout=10.0)
+
+
+def test_playback_reads_through_a_read_ahead_and_closes_it_when_stopped():
+    timeline = FakeTimeline()
+    messages = bag([0.0, 1.0, 2.0])
+    sink = RecordingSink(timeline)
+    closed = threading.Event()
+
+    def source():
+        try:
+            yield from messages
+        finally:
+            closed.set()
+
+    playback = Playback(lambda: read_ahead(source(), size=1), start_ns=T0, sink=sink,
+                        options=PlaybackOptions(), timeline=timeline)
+    sink._on_message = lambda count: playback.stop() if count == 2 else None
+    assert playback.run() is False
+    assert [m for _, m in sink.messages] == messages[:2]
+    assert closed.wait(timeout=10.0)
