@@ -17,7 +17,6 @@ clamp) on the first-order model and on the full Table-1 model; run with ``-s`` t
 
 import math
 import subprocess
-import sys
 from pathlib import Path
 
 import control
@@ -36,8 +35,7 @@ from pms_sim.first_order import FirstOrderModel, save_model
 from pms_sim.parameters import preset
 from pms_sim.simulator import MotorSimulator
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from ros_helpers import (RECORDING_QOS, CommandRelay, Listener, TopicRecorder,  # noqa: E402
+from ros_helpers import (RECORDING_QOS, CommandRelay, Listener, TopicRecorder,
                          get_parameter, set_parameters)
 
 MODEL = FirstOrderModel(k=168.28, tau=0.01017, method='dominant_pole')

@@ -7,48 +7,14 @@ from pathlib import Path
 import control
 import numpy as np
 import pytest
-from rcl_interfaces.msg import Parameter as ParameterMsg
-from rcl_interfaces.srv import GetParameters, SetParameters
-from rclpy.parameter import Parameter
-from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64
-from std_srvs.srv import SetBool
 from diagnostic_msgs.msg import DiagnosticArray
+from std_srvs.srv import SetBool
 
-from pms_driver import interface
 from pms_sim import model
+from ros_helpers import Listener, get_parameter, set_parameters
 
 K = model.first_order_approximation().model.k  # 168.28 rad/s per V
 COMMANDER = Path(__file__).with_name('commander.py')
-
-
-class Listener:
-    """Collects joint_states samples as arrays; optionally answers them (a commander)."""
-
-    def __init__(self, probe, *, answer=None):
-        self.probe = probe
-        self.samples = []
-        self._answer = answer
-        if answer is not None:
-            self._pub = probe.node.create_publisher(Float64, interface.VOLTAGE_COMMAND,
-                                                    interface.COMMAND_QOS)
-        self._sub = probe.node.create_subscription(JointState, interface.JOINT_STATES,
-                                                   self._on_sample, interface.SAMPLE_QOS)
-
-    def close(self):
-        self.probe.node.destroy_subscription(self._sub)
-
-    def _on_sample(self, msg):
-        self.samples.append(interface.read_joint_state(msg))
-        if self._answer is not None:
-            value = self._answer(len(self.samples) - 1)
-            if value is not None:
-                self._pub.publish(Float64(data=value))
-
-    def wait_for(self, count, *, timeout=60.0):
-        self.probe.spin_until(lambda: len(self.samples) >= count, timeout=timeout,
-                              message=f'{count} joint_states samples')
-        return np.array(self.samples[:count])
 
 
 def driver_params(**overrides):
@@ -135,20 +101,6 @@ def test_killed_commander_trips_watchdog(launch, ros_env, ros_node):
     assert first_zero - last_commanded <= timeout + 1 / rate + 1e-9
 
 
-def set_parameters(probe, node_name, **values):
-    client = probe.node.create_client(SetParameters, f'/{node_name}/set_parameters')
-    request = SetParameters.Request(
-        parameters=[Parameter(name, value=value).to_parameter_msg()
-                    for name, value in values.items()])
-    return probe.call(client, request).results
-
-
-def get_parameter(probe, node_name, name):
-    client = probe.node.create_client(GetParameters, f'/{node_name}/get_parameters')
-    response = probe.call(client, GetParameters.Request(names=[name]))
-    return Parameter.from_parameter_msg(ParameterMsg(name=name, value=response.values[0])).value
-
-
 def test_runtime_parameters_take_effect_and_bad_ones_are_refused(launch, ros_node):
     voltage = [2.0]
     listener = Listener(ros_node, answer=lambda k: voltage[0])
@@ -197,6 +149,16 @@ def test_realtime_publishes_diagnostics_and_watchdog_without_commander(launch, r
     assert {'overruns', 'watchdog_trips', 'saturated_commands', 'rejected_commands'} <= set(values)
     assert len(listener.samples) > 0
     assert all(sample[3] == 0.0 for sample in listener.samples)
+
+
+@pytest.mark.parametrize('params, words', [
+    ({'rate_hz': -5.0}, 'rate_hz'), ({'time_mode': 'warp'}, 'time_mode'),
+    ({'sim.inertia': -1.0}, 'inertia')], ids=['out-of-range', 'bad-choice', 'bad-plant'])
+def test_bad_start_up_parameters_give_one_line(launch, params, words):
+    driver = launch('pms_driver', 'driver', params=params)
+    assert driver.wait(timeout=30) == 1
+    text = driver.log_path.read_text()
+    assert words in text and 'Traceback' not in text
 
 
 def test_lockstep_refused_for_a_realtime_only_backend(launch):

@@ -7,7 +7,8 @@ Timing contract (sample and hold at the tick)::
              backend.apply(v_k)            # hold v_k from now until tick k+1
 
 In ``lockstep`` the driver calls ``apply`` with the answer to sample k before sample k+1
-is taken; in ``realtime`` the command received during (t_k, t_k+1) is applied at tick k+1.
+is taken; in ``realtime`` it also calls ``apply`` as soon as a command arrives during
+(t_k, t_k+1), so the loop carries no extra sample of delay.
 """
 
 from __future__ import annotations

@@ -9,7 +9,9 @@ Time modes
 ----------
 ``realtime``: a dedicated thread ticks at ``rate_hz`` on absolute deadlines (no drift); a
 tick that starts a whole period late is an overrun and is counted, the schedule skips
-ahead. A command received during (t_k, t_k+1) is applied at tick k+1 (sample and hold).
+ahead. A command is applied as soon as it arrives (a hardware DAC changes then; the sim
+backend holds it over the whole interval that ends at the next tick), and the watchdog is
+checked at every tick.
 ``lockstep`` (sim only): publish sample k and /clock, wait for the command answering it
 (or ``lockstep_timeout`` of wall time), integrate one period, repeat; runs as fast as the
 answering node. It starts once ``voltage_command`` has a publisher and ``joint_states``
@@ -193,6 +195,7 @@ class DriverNode(Node):
         if self._lockstep:
             self._clock_pub = self.create_publisher(Clock, '/clock', interface.CLOCK_QOS)
             self._awaiting = False
+            self._started = False
             self._wait_timer = self.create_timer(values['lockstep_timeout'], self._on_wait_timeout)
             self._start_timer = self.create_timer(0.01, self._try_start_lockstep)
             self.get_logger().info(
@@ -266,8 +269,11 @@ class DriverNode(Node):
             self.get_logger().warning(f'refused non-finite voltage_command {msg.data}',
                                       throttle_duration_sec=1.0)
         # in lockstep a refused command still answers the sample: the held one is kept
-        if self._lockstep and self._awaiting:
-            self._advance_lockstep()
+        if self._lockstep:
+            if self._awaiting:
+                self._advance_lockstep()
+        else:
+            self._apply_realtime(self._gate.select(now=self._now()))
 
     def _on_enable(self, request: SetBool.Request, response: SetBool.Response):
         self._gate.forget()
@@ -291,9 +297,12 @@ class DriverNode(Node):
     # ---- lockstep engine ---------------------------------------------------------------
     def _try_start_lockstep(self) -> None:
         wanted = self._params['lockstep_subscribers']
-        if (self._sample_pub.get_subscription_count() < wanted
+        if (self._started or self._sample_pub.get_subscription_count() < wanted
                 or self.count_publishers(interface.VOLTAGE_COMMAND) < 1):
             return
+        # the EventsExecutor may still deliver queued ticks of a destroyed timer
+        self._started = True
+        self._start_timer.cancel()
         self.destroy_timer(self._start_timer)
         self.get_logger().info('lockstep: started')
         self._publish_sample(self._sample)

@@ -19,6 +19,7 @@ from typing import Any, Callable, Sequence
 import rclpy
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
@@ -108,7 +109,12 @@ class ParameterBinding:
         self._apply = apply
         self.values: dict[str, Any] = {}
         for spec in params:
-            value = node.declare_parameter(spec.name, spec.default, spec.descriptor()).value
+            try:
+                value = node.declare_parameter(spec.name, spec.default,
+                                               spec.descriptor()).value
+            except ParameterException as error:  # out of range, wrong type at start-up
+                raise StartupError(f'parameter {spec.name}: {" ".join(str(error).split())}'
+                                   ) from None
             reason = spec.check(value)
             if reason is not None:
                 raise StartupError(f'parameter {reason}')

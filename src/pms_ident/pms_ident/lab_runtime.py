@@ -122,9 +122,7 @@ class Monitor:
         self.node = rclpy.create_node('lab_monitor', context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
-        self.first_stamp: float | None = None
-        self.last_stamp = 0.0
-        self.samples = 0
+        self.restart()
         self.node.create_subscription(JointState, interface.JOINT_STATES, self._on_sample,
                                       interface.SAMPLE_QOS)
 
@@ -132,17 +130,35 @@ class Monitor:
         stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
         if self.first_stamp is None:
             self.first_stamp = stamp
+        if self.first_active_stamp is None and msg.effort and msg.effort[0] != 0.0:
+            self.first_active_stamp = stamp
         self.last_stamp = stamp
         self.samples += 1
 
     def restart(self) -> None:
         """Forget the previous stage's samples."""
-        self.first_stamp, self.last_stamp, self.samples = None, 0.0, 0
+        self.first_stamp, self.first_active_stamp = None, None
+        self.last_stamp, self.samples = 0.0, 0
 
     @property
     def elapsed(self) -> float:
         """Experiment time seen so far [s]."""
         return 0.0 if self.first_stamp is None else self.last_stamp - self.first_stamp
+
+    @property
+    def active_elapsed(self) -> float:
+        """Experiment time since the first non-zero applied voltage [s]."""
+        start = self.first_active_stamp
+        return 0.0 if start is None else self.last_stamp - start
+
+    def wait_for_reader(self, topic: str, node_name: str, *, timeout: float = 30.0) -> None:
+        """Wait until node ``node_name`` subscribes ``topic`` (a fully qualified name)."""
+        deadline = time.monotonic() + timeout
+        while not any(info.node_name == node_name
+                      for info in self.node.get_subscriptions_info_by_topic(topic)):
+            if time.monotonic() > deadline:
+                raise LabError(f'{node_name} did not subscribe {topic} within {timeout:g} s')
+            self.spin_once()
 
     def spin_once(self, timeout: float = 0.05) -> None:
         """Process pending messages."""
@@ -192,6 +208,35 @@ class Stage:
                               log_path=self.logs / f'{self.name}-{executable}.log')
         self.processes.append(process)
         return process
+
+    def start_all(self, options: LabOptions, monitor: Monitor, *,
+                  observers: list[tuple[str, str, dict]], actors: list[tuple[str, str, dict]]
+                  ) -> list[NodeProcess]:
+        """Start the driver, the observers (recorder, identifier: keyword arguments of
+        :meth:`start`, their node named as the executable) and the actors (controller,
+        experiment); return the actors' processes.
+
+        In lockstep the driver waits for every joint_states reader (the observers, the
+        actors and the monitor), so the order does not matter. In realtime the driver runs
+        first, each observer is waited for until it reads joint_states, and only then do
+        the actors start, so the bag holds the whole experiment.
+        """
+        readers = len(observers) + len(actors) + 1
+        driver = ('pms_driver', 'driver',
+                  {'parameters': options.driver_parameters(subscribers=readers)})
+        if options.lockstep:
+            for package, executable, kwargs in observers:
+                self.start(package, executable, **kwargs)
+            started = [self.start(package, executable, **kwargs)
+                       for package, executable, kwargs in actors]
+            self.start(driver[0], driver[1], **driver[2])
+            return started
+        self.start(driver[0], driver[1], **driver[2])
+        for package, executable, kwargs in observers:
+            self.start(package, executable, **kwargs)
+            monitor.wait_for_reader('/joint_states', executable)
+        return [self.start(package, executable, **kwargs)
+                for package, executable, kwargs in actors]
 
     def check_alive(self) -> None:
         """Raise LabError naming a process that died (with the tail of its log)."""

@@ -79,14 +79,12 @@ def open_loop_stage(options: LabOptions, *, env: dict, monitor: Monitor) -> dict
     identifier_dir = options.output / 'models' / 'identifier'
     monitor.restart()
     with stage('open_loop', env=env, logs=options.output / 'logs') as current:
-        current.start('pms_ident', 'recorder', parameters={
-            'output': str(bag), 'topics': RECORDED})
-        current.start('pms_ident', 'identifier', parameters={
-            'output_dir': str(identifier_dir), 'validation_amplitude': 2.5})
-        experiment = current.start('pms_ident', 'experiment',
-                                   parameters={'program_file': str(program)})
-        current.start('pms_driver', 'driver', parameters=options.driver_parameters(
-            subscribers=4))
+        experiment, = current.start_all(options, monitor, observers=[
+            ('pms_ident', 'recorder', {'parameters': {'output': str(bag), 'topics': RECORDED}}),
+            ('pms_ident', 'identifier', {'parameters': {
+                'output_dir': str(identifier_dir), 'validation_amplitude': 2.5}})],
+            actors=[('pms_ident', 'experiment',
+                     {'parameters': {'program_file': str(program)}})])
         progress = Progress('Q5-Q9 steps and sine sweep', load_program(program).duration)
         wait_for_exit(experiment, current, monitor, progress, timeout=1200.0)
         ok, summary = monitor.call_trigger('/identifier/identify', timeout=120.0)
@@ -105,28 +103,25 @@ def closed_loop_stage(options: LabOptions, name: str, *, env: dict, monitor: Mon
 
     bag = fresh(options.output / 'bags' / name)
     monitor.restart()
+    actors = [('pms_controllers', f'{loop}_controller', {
+        'parameter_files': [params_file],
+        'parameters': {'sample_period': 1.0 / options.rate_hz, **overrides}})]
+    if program is not None:
+        actors.append(('pms_ident', 'experiment', {'parameters': {
+            'program_file': str(program), 'target': f'{loop}_setpoint'}}))
+        duration = load_program(program, limit=TARGETS[f'{loop}_setpoint'][0]).duration
     with stage(name, env=env, logs=options.output / 'logs') as current:
-        current.start('pms_ident', 'recorder', parameters={'output': str(bag),
-                                                           'topics': RECORDED})
-        current.start('pms_controllers', f'{loop}_controller', parameter_files=[params_file],
-                      parameters={'sample_period': 1.0 / options.rate_hz, **overrides})
-        readers = 3
-        experiment = None
-        if program is not None:
-            experiment = current.start('pms_ident', 'experiment', parameters={
-                'program_file': str(program), 'target': f'{loop}_setpoint'})
-            readers += 1
-            duration = load_program(program, limit=TARGETS[f'{loop}_setpoint'][0]).duration
-        current.start('pms_driver', 'driver',
-                      parameters=options.driver_parameters(subscribers=readers))
+        started = current.start_all(options, monitor, observers=[
+            ('pms_ident', 'recorder', {'parameters': {'output': str(bag),
+                                                      'topics': RECORDED}})], actors=actors)
         progress = Progress(name.replace('_', ' '), duration)
-        if experiment is not None:
-            wait_for_exit(experiment, current, monitor, progress, timeout=600.0)
+        if program is not None:
+            wait_for_exit(started[-1], current, monitor, progress, timeout=600.0)
         else:
-            while monitor.elapsed < duration:
+            while monitor.active_elapsed < duration:
                 current.check_alive()
                 monitor.spin_once()
-                progress.update(monitor.elapsed)
+                progress.update(monitor.active_elapsed)
             progress.close()
     return bag
 
@@ -241,6 +236,8 @@ def closed_loop_comparison(*, design, runs: dict[str, Path]) -> dict[str, Any]:
     comparison = {}
     for name, (loop, gains, step) in cases.items():
         data = read_run(runs[name])
+        if step is not None:
+            data = _from_first_command(data)
         y = data['velocity'] if loop == 'velocity' else data['position']
         t = data['t']
         if step is None:
@@ -264,6 +261,16 @@ def closed_loop_comparison(*, design, runs: dict[str, Path]) -> dict[str, Any]:
                 np.max(np.abs(simulated.voltage)))
         comparison[name] = entry
     return comparison
+
+
+def _from_first_command(data: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Cut a step run to start at the sample before the controller's first command (in
+    realtime the driver samples before the controller is up)."""
+    active = np.flatnonzero(data['voltage'] != 0.0)
+    first = max(int(active[0]) - 1, 0) if active.size else 0
+    cut = {key: value[first:] for key, value in data.items()}
+    cut['t'] = cut['t'] - cut['t'][0]
+    return cut
 
 
 def _sine_setpoint(bag: Path, t: np.ndarray) -> np.ndarray:
