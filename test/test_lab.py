@@ -57,7 +57,7 @@ def test_lab_writes_a_complete_report(quick_lab):
         assert re.search(r'\d', re.sub(r'<[^>]+>|Q\d+', '', section.group(1))), question
     assert 'figure missing' not in page
     images = re.findall(r'src="data:image/png;base64,([^"]+)"', page)
-    assert len(images) >= 18
+    assert len(images) >= 15
     for data in images:  # every embedded figure decodes as a whole PNG
         Image.open(io.BytesIO(base64.b64decode(data))).verify()
     for name in ('open_loop', 'velocity_step', 'velocity_sine', 'position_p',

@@ -18,7 +18,7 @@ setup(
     zip_safe=True,
     maintainer='PMS servo toolkit maintainers',
     maintainer_email='pms-toolkit@example.org',
-    description='Experiments, MCAP rosbag2 record and replay, and identification for the PMS servo.',
+    description='Experiments, MCAP rosbag2 record and replay, identification for the PMS servo.',
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

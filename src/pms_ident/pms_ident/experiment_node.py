@@ -51,7 +51,7 @@ SEGMENTS_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
 #: Exit code of an experiment stopped by SIGINT or SIGTERM before it was done.
 EXIT_INTERRUPTED = 130
 #: Wall time to wait for the last command and marks to be acknowledged on exit [s].
-_FLUSH_TIMEOUT = 1.0
+_FLUSH_TIMEOUT = 5.0
 
 _TIME = (0.0, 3600.0)
 _FREQUENCY = (1e-3, 1e5)

@@ -106,7 +106,7 @@ def test_prbs_is_a_maximum_length_sequence(order):
     ({'step.amplitudes': []}, 'at least one'),
     ({'step.hold': 0.0}, 'step.hold'),
     ({'sine.stop_frequency': 1.0}, 'stop_frequency'),
-    ({'sine.amplitude': 2.0, 'sine.offset': 1.0}, 'DAC range'),
+    ({'sine.amplitude': 2.0, 'sine.offset': 1.0}, 'target range'),
     ({'sine.measured_cycles': 0}, 'measured_cycles'),
     ({'sequence': ['step', 'ramp']}, 'sequence'),
     ({'sequence': []}, 'sequence'),
