@@ -235,8 +235,12 @@ class Stage:
         for package, executable, kwargs in observers:
             self.start(package, executable, **kwargs)
             monitor.wait_for_reader('/joint_states', executable)
-        return [self.start(package, executable, **kwargs)
-                for package, executable, kwargs in actors]
+        started = [self.start(package, executable, **kwargs)
+                   for package, executable, kwargs in actors]
+        for _, executable, _ in actors:
+            monitor.wait_for_reader('/joint_states', executable)
+        monitor.restart()  # the experiment begins now, not when the driver did
+        return started
 
     def check_alive(self) -> None:
         """Raise LabError naming a process that died (with the tail of its log)."""
