@@ -19,14 +19,13 @@ import math
 import subprocess
 from pathlib import Path
 
-import control
 import numpy as np
 import pytest
 import yaml
 from std_msgs.msg import Float64MultiArray
 
 from pms_controllers.controller_node import STATE_FIELDS
-from pms_controllers.design import FirstOrderPlant, simulate_discrete
+from pms_controllers.design import FirstOrderPlant, measured_step_metrics, simulate_discrete
 from pms_controllers.pid import PidGains
 from pms_driver import interface
 from pms_driver.processes import executable_path
@@ -65,46 +64,6 @@ VELOCITY_STEP = 1000.0 * 2.0 * math.pi / 60.0  # 1000 rpm [rad/s], the design's 
 TACH_WINDOW = 2.0 * math.pi / (RIG.tach_ripple_cycles * VELOCITY_STEP)
 POSITION_STEP = 3.0  # [rad]: keeps Kp r within the 2.5 V clamp for both position designs
 COLUMN = {name: index for index, name in enumerate(STATE_FIELDS)}
-
-
-def measured_step_metrics(t, y, *, initial=0.0, window=0.0, final_window=0.1):
-    """Return step metrics (python-control ``step_info``) of a measured step response.
-
-    Noise handling: the final value is the mean of the raw samples over the last
-    ``final_window`` [s], and the 2 % settling band and the overshoot are taken against
-    it; before ``step_info`` the samples are smoothed by a centred moving average of
-    ``window`` [s] (one tachometer ripple period removes the ripple and divides the white
-    noise by the square root of the window length; 0 = no smoothing).
-
-    Parameters
-    ----------
-    t : array_like
-        Sample times [s]; the step is at ``t[0]``, samples evenly spaced.
-    y : array_like
-        Measured output [unit of the loop].
-    initial : float
-        Output before the step [unit of the loop].
-    window : float
-        Moving-average length [s] (rounded to an odd number of samples).
-    final_window : float
-        Span at the end of the record that defines the final value [s].
-
-    Returns
-    -------
-    dict
-        ``step_info``'s keys: RiseTime (10-90 %), SettlingTime (2 %) [s], Overshoot,
-        Undershoot [%], Peak, PeakTime, SteadyStateValue (relative to ``initial``) ...
-    """
-    t = np.asarray(t, dtype=float) - t[0]
-    y = np.asarray(y, dtype=float) - initial
-    dt = t[1] - t[0]
-    final = float(np.mean(y[t >= t[-1] - final_window]))
-    half = int(round(window / dt)) // 2
-    if half > 0:
-        y = np.convolve(y, np.ones(2 * half + 1) / (2 * half + 1), mode='valid')
-        t = t[half:len(t) - half]
-    return control.step_info(y, timepts=t, yfinal=final, SettlingTimeThreshold=0.02,
-                             RiseTimeLimits=(0.1, 0.9))
 
 
 def run_design(directory, model):

@@ -42,9 +42,10 @@ from pms_sim.first_order import FirstOrderModel, RPM_PER_RAD_PER_S
 __all__ = [
     'LOOPS', 'PARAMETER_NAMES', 'StepMetrics', 'LoopResponse', 'FirstOrderPlant', 'PCase',
     'VelocityPDesign', 'VelocityPiDesign', 'PositionDesign', 'Design', 'overshoot_damping',
-    'closed_loop', 'step_metrics', 'simulate_linear', 'simulate_discrete', 'design_velocity_p',
-    'design_velocity_pi', 'design_position', 'design_controllers', 'parameter_file',
-    'parameter_text', 'metrics_table', 'write_figures', 'write_design',
+    'closed_loop', 'step_metrics', 'measured_step_metrics', 'simulate_linear',
+    'simulate_discrete', 'design_velocity_p', 'design_velocity_pi', 'design_position',
+    'design_controllers', 'parameter_file', 'parameter_text', 'metrics_table', 'write_figures',
+    'write_design',
 ]
 
 #: The two loops: 'velocity' (y = tachometer speed [rad/s]) and 'position' (y = encoder
@@ -242,6 +243,47 @@ def step_metrics(*, system, t: Optional[ArrayLike] = None) -> StepMetrics:
         overshoot=info['Overshoot'], undershoot=info['Undershoot'], peak=info['Peak'],
         peak_time=info['PeakTime'], steady_state=info['SteadyStateValue'],
         peak_voltage=peak_voltage)
+
+
+def measured_step_metrics(t: ArrayLike, y: ArrayLike, *, initial: float = 0.0,
+                          window: float = 0.0, final_window: float = 0.1) -> dict[str, float]:
+    """Return step metrics (python-control ``step_info``) of a measured (noisy) step response.
+
+    Noise handling: the final value is the mean of the raw samples over the last
+    ``final_window`` [s], and the 2 % settling band and the overshoot are taken against
+    it; before ``step_info`` the samples are smoothed by a centred moving average of
+    ``window`` [s] (one tachometer ripple period removes the ripple and divides the white
+    noise by the square root of the window length; 0 = no smoothing).
+
+    Parameters
+    ----------
+    t : array_like
+        Sample times [s]; the step is at ``t[0]``, samples evenly spaced.
+    y : array_like
+        Measured output [unit of the loop].
+    initial : float
+        Output before the step [unit of the loop].
+    window : float
+        Moving-average length [s] (rounded to an odd number of samples).
+    final_window : float
+        Span at the end of the record that defines the final value [s].
+
+    Returns
+    -------
+    dict
+        ``step_info``'s keys: RiseTime (10-90 %), SettlingTime (2 %) [s], Overshoot,
+        Undershoot [%], Peak, PeakTime, SteadyStateValue (relative to ``initial``) ...
+    """
+    t = np.asarray(t, dtype=float) - t[0]
+    y = np.asarray(y, dtype=float) - initial
+    dt = t[1] - t[0]
+    final = float(np.mean(y[t >= t[-1] - final_window]))
+    half = int(round(window / dt)) // 2
+    if half > 0:
+        y = np.convolve(y, np.ones(2 * half + 1) / (2 * half + 1), mode='valid')
+        t = t[half:len(t) - half]
+    return control.step_info(y, timepts=t, yfinal=final, SettlingTimeThreshold=0.02,
+                             RiseTimeLimits=(0.1, 0.9))
 
 
 def simulate_linear(*, model: FirstOrderModel, gains: PidGains, loop: str,

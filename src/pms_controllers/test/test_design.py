@@ -276,3 +276,20 @@ def test_write_design_outputs(design, tmp_path):
 def test_design_refuses_negative_plant_gain(model):
     with pytest.raises(DesignError, match='k > 0'):
         design_controllers(model=model)
+
+
+def test_measured_step_metrics_see_through_tachometer_noise():
+    from pms_controllers.design import measured_step_metrics
+
+    tau, dt = 0.01, 1e-3
+    t = np.arange(0.0, 0.4, dt)
+    clean = 100.0 * (1.0 - np.exp(-t / tau))
+    noisy = clean + np.random.default_rng(1).normal(0.0, 1.0, t.size)  # band = 2 sigma
+    exact = measured_step_metrics(t, clean)
+    smoothed = measured_step_metrics(t, noisy, window=0.005)
+    # first order: no overshoot, 2 % settling at tau ln 50, 10-90 % rise at tau ln 9
+    assert exact['Overshoot'] == pytest.approx(0.0, abs=1e-9)
+    assert exact['SettlingTime'] == pytest.approx(tau * np.log(50), abs=dt)
+    assert smoothed['SettlingTime'] == pytest.approx(tau * np.log(50), abs=5 * dt)
+    assert smoothed['RiseTime'] == pytest.approx(tau * np.log(9), abs=3 * dt)
+    assert measured_step_metrics(t, noisy)['SettlingTime'] > smoothed['SettlingTime']

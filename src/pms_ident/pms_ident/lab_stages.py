@@ -154,18 +154,21 @@ def identification_results(options: LabOptions, run: dict[str, Any]):
     return result, agreement
 
 
-def measured_step(t: np.ndarray, y: np.ndarray, *, setpoint: float) -> dict[str, float]:
-    """Step metrics of a measured response from rest (2 % settling band around the mean of
-    the last fifth, so tachometer noise does not count as not settled)."""
-    import control
-    tail = y[int(0.8 * len(y)):]
-    final = float(np.mean(tail))
-    info = control.step_info(y - y[0], timepts=t, yfinal=final - y[0],
-                             SettlingTimeThreshold=0.02)
+#: Moving average over one tachometer ripple period at 1000 rpm before step metrics [s]
+TACH_WINDOW = 0.005
+
+
+def measured_step(t: np.ndarray, y: np.ndarray, *, setpoint: float,
+                  window: float = 0.0) -> dict[str, float]:
+    """Step metrics of a response from rest, the lab's way for noisy measurements
+    (:func:`pms_controllers.design.measured_step_metrics`), plus the steady-state error."""
+    from pms_controllers.design import measured_step_metrics
+
+    info = measured_step_metrics(t, y, initial=float(y[0]), window=window)
+    final = float(y[0]) + float(info['SteadyStateValue'])
     return {'rise_time': float(info['RiseTime']), 'settling_time': float(info['SettlingTime']),
             'overshoot': float(info['Overshoot']), 'undershoot': float(info['Undershoot']),
-            'peak': float(info['Peak']), 'final_value': final,
-            'steady_state_error': (setpoint - final) / setpoint,
+            'final_value': final, 'steady_state_error': (setpoint - final) / setpoint,
             'peak_voltage': float('nan')}
 
 
@@ -254,7 +257,8 @@ def closed_loop_comparison(*, design, runs: dict[str, Path]) -> dict[str, Any]:
                  'gains': dataclasses.asdict(gains),
                  'rms_difference': float(np.sqrt(np.mean((y - simulated.output) ** 2)))}
         if step is not None:
-            entry['rig_metrics'] = measured_step(t, y, setpoint=step)
+            entry['rig_metrics'] = measured_step(
+                t, y, setpoint=step, window=TACH_WINDOW if loop == 'velocity' else 0.0)
             entry['simulation_metrics'] = measured_step(t, simulated.output, setpoint=step)
             entry['rig_metrics']['peak_voltage'] = float(np.max(np.abs(data['voltage'])))
             entry['simulation_metrics']['peak_voltage'] = float(
