@@ -277,7 +277,8 @@ def test_time_going_back_resets_the_controller(make_node):
 
 # ---- launch files -------------------------------------------------------------------------
 SIM_LAUNCH = SRC / 'pms_driver' / 'launch' / 'sim.launch.py'
-LAUNCH_FILES = [*sorted((PACKAGE / 'launch').glob('*.launch.py')), SIM_LAUNCH]
+LAUNCH_FILES = [*sorted((PACKAGE / 'launch').glob('*.launch.py')), SIM_LAUNCH,
+                *sorted((SRC / 'pms_ident' / 'launch').glob('*.launch.py'))]
 
 
 def calls(tree, name):
@@ -345,7 +346,8 @@ def test_sim_launch_arguments_match_the_driver_parameters():
             assert default in params[name].choices
         else:
             assert type(params[name].default)(default) == params[name].default
-    assert declared(tree) == {'backend', 'preset', 'rate_hz', 'time_mode'}
+    assert declared(tree) == {'backend', 'preset', 'rate_hz', 'time_mode',
+                              'lockstep_subscribers'}
     node, = calls(tree, 'Node')
     mapping, = keyword(node, 'parameters').elts
     assert {key.value for key in mapping.keys} <= set(params)

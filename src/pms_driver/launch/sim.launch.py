@@ -1,11 +1,11 @@
 """``ros2 launch pms_driver sim.launch.py``: the PMS driver, by default on the virtual PMS.
 
 Arguments (``ros2 launch pms_driver sim.launch.py --show-args``): ``backend`` (sim, serial,
-comedi), ``preset`` (virtual_pms, ideal), ``rate_hz`` [Hz] and ``time_mode`` (realtime,
-lockstep; lockstep needs the sim backend). Other driver parameters keep their defaults
-(see ``pms_driver.driver_node``). Included by the pms_controllers launch files; includes
-are not scoped, so these arguments can be given on their command line too.
-"""
+comedi), ``preset`` (virtual_pms, ideal), ``rate_hz`` [Hz], ``time_mode`` (realtime,
+lockstep; lockstep needs the sim backend) and ``lockstep_subscribers``. Other driver
+parameters keep their defaults (see ``pms_driver.driver_node``). Included by the
+pms_controllers launch files; includes are not scoped, so these arguments can be given on
+their command line too."""
 
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
@@ -29,6 +29,9 @@ def generate_launch_description():
                               choices=['realtime', 'lockstep'],
                               description='realtime: wall-clock tick; lockstep: sim only, '
                               'each sample waits for its command'),
+        DeclareLaunchArgument('lockstep_subscribers', default_value='1',
+                              description='lockstep: joint_states readers to wait for before '
+                              'sample 0'),
     ]
     driver = Node(
         package='pms_driver', executable='driver', name='pms_driver', output='screen',
@@ -38,5 +41,7 @@ def generate_launch_description():
             # a double parameter refuses '1000' (an integer): force the type
             'rate_hz': ParameterValue(LaunchConfiguration('rate_hz'), value_type=float),
             'time_mode': LaunchConfiguration('time_mode'),
+            'lockstep_subscribers': ParameterValue(LaunchConfiguration('lockstep_subscribers'),
+                                                   value_type=int),
         }])
     return LaunchDescription([*arguments, driver])
