@@ -185,8 +185,11 @@ def test_an_interrupted_experiment_closes_its_segment_and_leaves_zero_volts(laun
     launch('pms_driver', 'driver', params={
         'time_mode': 'lockstep', 'preset': 'ideal', 'rate_hz': RATE, 'command_timeout': 10.0,
         'lockstep_subscribers': 2, 'lockstep_timeout': 0.02})
+    # two samples at 1 V: the second is the answer to a sample after the step began, so
+    # the experiment has seen the segment running (an end mark needs a sample after start)
     ros_node.spin_until(lambda: len(listener.samples) > 100
-                        and listener.samples[-1].effort[0] == 1.0, message='the 1 V step')
+                        and [m.effort[0] for m in listener.samples[-2:]] == [1.0, 1.0],
+                        message='the 1 V step')
     process.process.send_signal(signal.SIGINT)
     assert process.wait(timeout=30.0) == EXIT_INTERRUPTED
     count = len(listener.samples)

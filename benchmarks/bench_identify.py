@@ -1,0 +1,82 @@
+"""Identification speed on a 1-hour, 1 kHz joint_states bag (not a test).
+
+Builds (once, cached in the temporary directory) a bag of the lab's open-loop program
+repeated for ``--minutes`` on the virtual PMS (friction off, so the vectorised simulator
+runs), then times in the same run:
+
+- ``identify``: the offline pipeline of ``pms_ident identify`` (vectorised MCAP decode,
+  segment detection from u, step and frequency methods, validation), figures off;
+- the floor: ``rosbags`` AnyReader merely deserialising the same messages one by one.
+
+Run: ``.venv/bin/python benchmarks/bench_identify.py [--minutes 60]``.
+"""
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from pms_ident import pipeline
+from pms_ident.bag.joint_states import JointStates
+from pms_ident.bag.synthetic import write_joint_state_bag
+from pms_ident.excitation import Program
+from pms_ident.identify_cli import read_recording
+from pms_sim.parameters import preset
+from pms_sim.simulator import simulate
+
+RATE = 1000.0
+
+
+def build_bag(path: Path, minutes: float) -> int:
+    """Write the bag unless it exists; return its message count."""
+    program = Program()  # the lab's Q5 steps and Q8 sweep, ~31 s
+    one = np.array([program.command_at(t)
+                    for t in np.arange(round(program.duration * RATE)) / RATE])
+    commands = np.tile(one, int(np.ceil(minutes * 60 * RATE / one.size)))
+    commands = commands[:round(minutes * 60 * RATE)]
+    if not path.exists():
+        params = preset('virtual_pms').replace(coulomb_friction=0.0, stiction=0.0)
+        run = simulate(params, commands, sample_time=1 / RATE, seed=1)
+        stamp_ns = 1_800_000_000 * 10**9 + np.arange(run['time'].size) * round(1e9 / RATE)
+        write_joint_state_bag(path, JointStates(
+            stamp_ns=stamp_ns, log_time_ns=stamp_ns + 150_000, position=run['position'],
+            velocity=run['velocity'], effort=run['voltage'], joint='pms_motor'))
+    return commands.size + 1
+
+
+def time_identify(path: Path) -> tuple[float, str]:
+    start = time.perf_counter()
+    result = pipeline.identify([read_recording(str(path))], validation_amplitude=2.5)
+    return time.perf_counter() - start, result.summary()
+
+
+def time_rosbags(path: Path) -> tuple[float, int]:
+    from rosbags.highlevel import AnyReader
+    start = time.perf_counter()
+    count = 0
+    with AnyReader([path]) as reader:
+        for connection, _, raw in reader.messages():
+            reader.deserialize(raw, connection.msgtype)
+            count += 1
+    return time.perf_counter() - start, count
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--minutes', type=float, default=60.0)
+    args = parser.parse_args()
+    path = Path(tempfile.gettempdir()) / f'pms-bench-identify-{args.minutes:g}min'
+    start = time.perf_counter()
+    count = build_bag(path, args.minutes)
+    print(f'bag: {path} ({count} messages; ready in {time.perf_counter() - start:.0f} s)')
+    identify_s, summary = time_identify(path)
+    rosbags_s, decoded = time_rosbags(path)
+    print(f'identify: {identify_s:.1f} s  ({summary[:160]}...)')
+    print(f'rosbags deserialise only: {rosbags_s:.1f} s for {decoded} messages')
+    print(f'ratio identify / rosbags-deserialise = {identify_s / rosbags_s:.2f}')
+
+
+if __name__ == '__main__':
+    main()
