@@ -128,7 +128,7 @@ class EmulatedRig:
     def zero(self, now: float) -> None:
         """Make the encoder count 0 at ``now``."""
         self.advance_to(now)
-        self._zero += self._raw_count()
+        self._zero = self._raw_count()
 
     def latch(self, now: float) -> tuple[int, int, int, bool]:
         """Return (timestamp [us], encoder count, tach ADC, tach over range) at ``now``."""

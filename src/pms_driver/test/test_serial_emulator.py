@@ -59,6 +59,8 @@ def test_rig_zero_clamp_and_overrange():
     stamp, count, tach, over = rig.latch(0.5)
     assert count == 0 and over and tach == 32767  # 2.5 V * 168 rad/s/V * 100 > 32767
     assert rig.latch(0.6)[1] > 0
+    rig.zero(0.7)  # a second ZERO (a new session, a retried reset) zeroes again
+    assert rig.latch(0.7)[1] == 0
 
 
 def test_bridge_handshake_sample_and_command():
