@@ -223,7 +223,7 @@ class ControllerNode(Node):
         self._state_pub = self.create_publisher(Float64MultiArray, '~/state',
                                                 interface.SAMPLE_QOS)
         self.create_subscription(JointState, interface.JOINT_STATES, self._on_sample,
-                                 interface.SAMPLE_QOS)
+                                 interface.LATEST_SAMPLE_QOS)
         self.create_subscription(Float64, self.loop.setpoint_topic, self._on_setpoint,
                                  interface.COMMAND_QOS)
         gains = self._pid.gains

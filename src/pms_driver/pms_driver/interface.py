@@ -6,6 +6,10 @@ QoS choices
 lockstep handshake must not lose a sample; 100 samples buffer 0.1 s at 1 kHz. Best-effort
 subscribers (plotting tools) are still compatible.
 ``COMMAND_QOS`` (voltage_command, setpoints): reliable, keep last 10.
+``LATEST_SAMPLE_QOS`` (joint_states as a controller reads it): reliable, keep last 1. A
+controller must act on the newest sample only: behind in realtime, it skips old samples
+instead of answering a backlog with stale measurements; in lockstep only one sample is
+ever outstanding, so nothing is lost.
 ``CLOCK_QOS`` (/clock): best effort, keep last 1, as rclcpp's ClockQoS and ``ros2 bag play``:
 only the newest time matters.
 """
@@ -21,7 +25,7 @@ from sensor_msgs.msg import JointState
 from pms_sim.simulator import Sample
 
 __all__ = ['JOINT_NAME', 'JOINT_STATES', 'VOLTAGE_COMMAND', 'VELOCITY_SETPOINT',
-           'POSITION_SETPOINT', 'SAMPLE_QOS', 'COMMAND_QOS', 'CLOCK_QOS',
+           'POSITION_SETPOINT', 'SAMPLE_QOS', 'LATEST_SAMPLE_QOS', 'COMMAND_QOS', 'CLOCK_QOS',
            'joint_state_message', 'read_joint_state', 'time_message']
 
 JOINT_NAME = 'pms_motor'
@@ -32,6 +36,8 @@ POSITION_SETPOINT = 'position_setpoint'
 
 SAMPLE_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
                         history=HistoryPolicy.KEEP_LAST)
+LATEST_SAMPLE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                               history=HistoryPolicy.KEEP_LAST)
 COMMAND_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                          history=HistoryPolicy.KEEP_LAST)
 CLOCK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT,
