@@ -109,6 +109,14 @@ def read_joint_states(bag: BagReader | str | os.PathLike, *,
     if info is None or info.type != JOINT_STATE_TYPE:
         found = info.type if info else 'missing'
         raise BagError(f'{bag.info.path}: topic {topic} is not a {JOINT_STATE_TYPE} ({found})')
+    table = bag.payload_table(topic)
+    if table is not None:
+        log_time_ns, rows = table
+        layout = _layout(rows[0].tobytes()) if len(rows) else None
+        if layout is not None and rows.shape[1] == layout.size:
+            buffer = rows.tobytes()
+            if _same_structure(buffer, layout):
+                return _vectorised(buffer, layout, log_time_ns)
     return decode_joint_states(list(bag.messages(topics=[topic])))
 
 

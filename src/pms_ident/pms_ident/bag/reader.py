@@ -172,6 +172,23 @@ class BagReader:
             return streams[0]
         return heapq.merge(*streams, key=operator.attrgetter('log_time_ns'))
 
+    def payload_table(self, topic: str):
+        """Return (log times [ns], payload rows) of a fixed-size topic in log-time order,
+        read in bulk (:meth:`McapStorage.payload_table`), or None to read it message by
+        message instead."""
+        import numpy as np
+
+        parts = [getattr(storage, 'payload_table', lambda _topic: None)(topic)
+                 for storage in self._storages]
+        parts = [part for part in parts if part is None or part[0].size]
+        if not parts or any(part is None for part in parts) \
+                or len({part[1].shape[1] for part in parts}) != 1:
+            return None
+        times = np.concatenate([part[0] for part in parts])
+        rows = np.concatenate([part[1] for part in parts])
+        order = np.argsort(times, kind='stable')
+        return times[order], rows[order]
+
     def close(self) -> None:
         """Close the storage files."""
         for storage in self._storages:

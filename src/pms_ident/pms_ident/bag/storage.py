@@ -22,6 +22,7 @@ from collections.abc import Collection, Iterator
 from pathlib import Path
 from typing import BinaryIO, NamedTuple
 
+import numpy as np
 import zstandard
 from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
@@ -131,6 +132,8 @@ class McapStorage:
             stats = summary.statistics
             counts = stats.channel_message_counts
             self.complete = True
+            self._chunk_indexes = sorted(summary.chunk_indexes,
+                                         key=operator.attrgetter('chunk_start_offset'))
             self.rosbag2_metadata = self._read_rosbag2_metadata()
             self.span = Span(stats.message_count, stats.message_start_time,
                              stats.message_end_time)
@@ -139,6 +142,59 @@ class McapStorage:
                                        counts.get(channel.id, 0))
             for channel in channels.values()
         }
+        self._channel_ids = {channel.topic: channel.id for channel in channels.values()}
+
+    def payload_table(self, topic: str) -> tuple[np.ndarray, np.ndarray] | None:
+        """Return (log times [ns], payloads as rows of a 2-D uint8 array) of ``topic``.
+
+        Reads whole chunks and slices the message records out with numpy, with no Python
+        object per message -- for a topic whose messages all have one size (the driver's
+        joint_states). Returns None when that does not hold or the file has no summary
+        (use :meth:`messages` then). Rows are in file order.
+        """
+        if self._messages is not None or topic not in self._channel_ids:
+            return None
+        channel = self._channel_ids[topic]
+        times, rows, size = [], [], None
+        try:
+            for index in self._chunk_indexes:
+                records = self._chunk_records(index)
+                offsets, lengths = _message_records(records, channel)
+                if not offsets.size:
+                    continue
+                if size is None:
+                    size = int(lengths[0])
+                if (lengths != size).any():
+                    return None
+                data = np.frombuffer(records, dtype=np.uint8)
+                header = offsets[:, None] + np.arange(9, 31)  # channel, sequence, times
+                times.append(data[header[:, 6:14]].copy().view('<u8').ravel())
+                rows.append(data[offsets[:, None] + np.arange(31, 9 + size)])
+        except _MCAP_ERRORS as exc:
+            raise BagError(f'{self.path}: damaged chunk: {_one_line(exc)}') from None
+        if size is None:
+            return np.zeros(0, np.int64), np.zeros((0, 0), np.uint8)
+        return np.concatenate(times).astype(np.int64), np.concatenate(rows)
+
+    def _chunk_records(self, index) -> bytes:
+        """The uncompressed records of the chunk that ``index`` points to."""
+        self._stream.seek(index.chunk_start_offset)
+        raw = self._stream.read(index.chunk_length)
+        # opcode, record length, start, end, uncompressed size, crc, compression, records
+        uncompressed_size, = struct.unpack_from('<Q', raw, 25)
+        name_length, = struct.unpack_from('<I', raw, 37)
+        compression = raw[41:41 + name_length].decode()
+        start = 41 + name_length + 8
+        records = raw[start:start + struct.unpack_from('<Q', raw, start - 8)[0]]
+        if compression == 'zstd':
+            return zstandard.ZstdDecompressor().decompress(records,
+                                                           max_output_size=uncompressed_size)
+        if compression == 'lz4':
+            import lz4.frame
+            return lz4.frame.decompress(records)
+        if compression:
+            raise BagError(f'{self.path}: unknown chunk compression {compression!r}')
+        return records
 
     def _indexed_messages(self, topics: list[str] | None) -> Iterator[BagMessage]:
         try:
@@ -254,6 +310,41 @@ class _StrictStream:
         if len(data) < size:
             raise EOFError('truncated record')
         return data
+
+
+_MESSAGE_OPCODE = 0x05
+
+
+def _message_records(records: bytes, channel: int) -> tuple[np.ndarray, np.ndarray]:
+    """Offsets and lengths of the Message records of ``channel`` in a chunk's records.
+
+    A chunk of one topic and one message size is found in one vectorised check (a fixed
+    stride); a mixed chunk is walked record header by record header.
+    """
+    data = np.frombuffer(records, dtype=np.uint8)
+    total = len(records)
+    first = 0
+    while first < total and records[first] != _MESSAGE_OPCODE:  # schema/channel records
+        first += 9 + struct.unpack_from('<Q', records, first + 1)[0]
+    if first < total:
+        length = struct.unpack_from('<Q', records, first + 1)[0]
+        stride = 9 + length
+        if (total - first) % stride == 0:
+            offsets = np.arange(first, total, stride)
+            lengths = data[offsets[:, None] + np.arange(1, 9)].copy().view('<u8').ravel()
+            channels = data[offsets[:, None] + np.arange(9, 11)].copy().view('<u2').ravel()
+            if ((data[offsets] == _MESSAGE_OPCODE).all() and (lengths == length).all()
+                    and (channels == channel).all()):
+                return offsets, lengths
+    offsets, lengths, position = [], [], 0
+    while position < total:
+        length = struct.unpack_from('<Q', records, position + 1)[0]
+        if (records[position] == _MESSAGE_OPCODE
+                and struct.unpack_from('<H', records, position + 9)[0] == channel):
+            offsets.append(position)
+            lengths.append(length)
+        position += 9 + length
+    return np.array(offsets, dtype=np.int64), np.array(lengths, dtype=np.uint64)
 
 
 def _open_mcap(path: Path) -> BinaryIO:
