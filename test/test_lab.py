@@ -105,3 +105,40 @@ def test_interrupted_lab_stops_every_process(tmp_path):
     assert 'interrupted' in output and 'Traceback' not in output
     assert_no_survivors(process)
     assert not Path(tmp_path / 'report' / 'index.html').exists()
+
+
+def test_lab_runs_against_the_serial_bridge_emulator(tmp_path):
+    """The same lab on the serial backend (realtime), the bridge emulated on a pty."""
+    env = {**os.environ, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
+    link = tmp_path / 'bridge'
+    emulator = subprocess.Popen([str(executable_path('pms_driver', 'serial_emulator')),
+                                 '--link', str(link)], stdout=subprocess.PIPE, text=True,
+                                start_new_session=True)
+    lab = None
+    try:
+        assert emulator.stdout.readline().startswith('serial_emulator: listening on')
+        assert 'link' in emulator.stdout.readline()
+        lab = run_lab(['--quick', '--backend', 'serial', '--serial-port', str(link),
+                       '--rate', '500', '--output', str(tmp_path / 'report')],
+                      env=env, cwd=tmp_path)
+        output = lab.communicate(timeout=600)[0]
+    finally:
+        for process in (lab, emulator):
+            if process is not None and process.poll() is None:
+                process.send_signal(signal.SIGINT)
+                try:
+                    process.wait(timeout=20)
+                except subprocess.TimeoutExpired:
+                    os.killpg(process.pid, signal.SIGKILL)
+                    process.wait()
+    assert lab.returncode == 0, output
+    assert_no_survivors(lab)
+    results = json.loads((tmp_path / 'report' / 'results.json').read_text())
+    assert results['run']['backend'] == 'serial' and not results['run']['lockstep']
+    # realtime on a loaded 2-core machine: a device timeout can spoil a step, so at least
+    # one method (not each) must find the emulated motor
+    models = results['Q5']['models'].values()
+    assert any(0.95 * 168.28 < m['k'] < 1.05 * 168.28 and 0.009 < m['tau'] < 0.012
+               for m in models), results['Q5']['models']
+    page = (tmp_path / 'report' / 'index.html').read_text()
+    assert all(f'<section id="{question}">' in page for question in QUESTIONS)
