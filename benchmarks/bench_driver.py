@@ -39,7 +39,7 @@ executor.add_node(node)
 try:
     while rclpy.ok():
         executor.spin_once(timeout_sec=0.1)
-except KeyboardInterrupt:
+except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
     pass
 """
 
