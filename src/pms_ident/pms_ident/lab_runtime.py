@@ -116,7 +116,6 @@ class Monitor:
 
         from pms_driver import interface
 
-        self._rclpy = rclpy
         self.context = rclpy.context.Context()
         rclpy.init(context=self.context, domain_id=domain)
         self.node = rclpy.create_node('lab_monitor', context=self.context)

@@ -8,13 +8,12 @@ import numpy as np
 import pytest
 
 from pms_ident.identification import (
-    TAU_DEFINITION_FREQUENCY, IdentificationError, fit_sine, identify_frequency, segment_span,
-    simulate_first_order)
+    TAU_DEFINITION_FREQUENCY, IdentificationError, fit_sine, identify_frequency, segment_span)
 from pms_ident.segments import Segment
 from pms_sim.first_order import load_model, save_model
 
-K, TAU = 168.29, 0.01017  # rad/s per V, s: SPEC §1 first-order approximation
-DT = 1e-3                 # s, the lab's 1 kHz sample rate
+from first_order_data import DT, K, TAU, record as _record
+
 # the handout's sweep: 0.5 V from 2 rad/s, 5 frequencies per decade, up to ~500 rad/s
 FREQUENCIES = 2.0 * 10.0 ** (np.arange(13) / 5.0)
 
@@ -37,18 +36,6 @@ def _plan(frequencies, *, amplitude=0.5, start=1700000000.0):
             frequency=float(frequency), settle_cycles=settle, measured_cycles=measured)
         add('rest', 200)
     return segments
-
-
-def _record(segments, *, k=K, tau=TAU, delay=0.0, noise=0.0, seed=0):
-    """t, u (command at t[k-1] held into u[k]) and y of the first-order plant plus noise."""
-    start = segments[0].start
-    t = start + DT * np.arange(round((segments[-1].end - start) / DT) + 1)
-    u = np.zeros(t.size)
-    for segment in segments:
-        span = segment_span(t=t, start=segment.start, end=segment.end)
-        u[span] = segment.command(t[span.start - 1:span.stop - 1])
-    y = simulate_first_order(t=t, u=u, k=k, tau=tau, delay=delay)
-    return t, u, y + np.random.default_rng(seed).normal(0.0, noise, t.size)
 
 
 SEGMENTS = _plan(FREQUENCIES)

@@ -13,8 +13,8 @@ from pms_ident.identification import (
 from pms_ident.segments import Segment
 from pms_sim.first_order import load_model, save_model
 
-K, TAU = 168.29, 0.01017  # rad/s per V, s: SPEC §1 first-order approximation
-DT = 1e-3                 # s, the lab's 1 kHz sample rate
+from first_order_data import DT, K, TAU, record as _record
+
 AMPLITUDES = (0.5, -0.5, 1.0, -1.0, 2.5, -2.5)  # V, the handout's steps, both signs
 
 
@@ -29,18 +29,6 @@ def _plan(amplitudes, *, hold=1.0, rest=1.0, start=1700000000.0):
                                 end=start + (sample + samples) * DT, amplitude=amplitude))
         sample += samples
     return segments
-
-
-def _record(segments, *, k=K, tau=TAU, delay=0.0, noise=0.0, seed=0):
-    """t, u (command at t[k-1] held into u[k]) and y of the first-order plant plus noise."""
-    start = segments[0].start
-    t = start + DT * np.arange(round((segments[-1].end - start) / DT) + 1)
-    u = np.zeros(t.size)
-    for segment in segments:
-        span = segment_span(t=t, start=segment.start, end=segment.end)
-        u[span] = segment.command(t[span.start - 1:span.stop - 1])
-    y = simulate_first_order(t=t, u=u, k=k, tau=tau, delay=delay)
-    return t, u, y + np.random.default_rng(seed).normal(0.0, noise, t.size)
 
 
 SEGMENTS = _plan(AMPLITUDES)
