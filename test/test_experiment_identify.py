@@ -195,8 +195,9 @@ def test_an_interrupted_experiment_closes_its_segment_and_leaves_zero_volts(laun
     count = len(listener.samples)
     ros_node.spin_until(lambda: any(msg.effort[0] == 0.0 for msg in listener.samples[count:]),
                         message='0 V after the interruption')
-    ros_node.spin_until(lambda: any(m.event == 'end' for m in listener.decoded_marks()),
-                        message='the end mark')
+    ros_node.spin_until(lambda: any(m.event == 'end' and m.segment.index == 1
+                                    for m in listener.decoded_marks()),
+                        message='the end mark of the interrupted step')
     (end,) = [m for m in listener.decoded_marks() if m.event == 'end' and m.segment.index == 1]
     assert end.segment.kind == 'step' and not end.completed
     assert 'interrupted in segment 2 of 4' in process.log_path.read_text()

@@ -196,6 +196,7 @@ class DriverNode(Node):
             self._clock_pub = self.create_publisher(Clock, '/clock', interface.CLOCK_QOS)
             self._awaiting = False
             self._started = False
+            self._ready_ticks = 0
             self._wait_timer = self.create_timer(values['lockstep_timeout'], self._on_wait_timeout)
             self._start_timer = self.create_timer(0.01, self._try_start_lockstep)
             self.get_logger().info(
@@ -299,6 +300,13 @@ class DriverNode(Node):
         wanted = self._params['lockstep_subscribers']
         if (self._started or self._sample_pub.get_subscription_count() < wanted
                 or self.count_publishers(interface.VOLTAGE_COMMAND) < 1):
+            self._ready_ticks = 0
+            return
+        # discovery is asymmetric: the writer may see a reader before the reader has
+        # matched the writer, and a volatile sample 0 sent then is lost to it. Start on
+        # the second check that finds everyone (one start-timer period of grace).
+        self._ready_ticks += 1
+        if self._ready_ticks < 2:
             return
         # the EventsExecutor may still deliver queued ticks of a destroyed timer
         self._started = True
