@@ -11,7 +11,9 @@ Time modes
 tick that starts a whole period late is an overrun and is counted, the schedule skips
 ahead. A command is applied as soon as it arrives (a hardware DAC changes then; the sim
 backend holds it over the whole interval that ends at the next tick), and the watchdog is
-checked at every tick.
+checked at every tick. A sample the device misses (``SampleMissed``) is counted and not
+published, and the command stays; any other device error is a fault: 0 V, the command
+forgotten until a new one, reconnection left to the backend.
 ``lockstep`` (sim only): publish sample k and /clock, wait for the command answering it
 (or ``lockstep_timeout`` of wall time), integrate one period, repeat; runs as fast as the
 answering node. It starts once ``voltage_command`` has a publisher and ``joint_states``
@@ -34,7 +36,7 @@ from std_srvs.srv import SetBool, Trigger
 from pms_driver import interface
 from pms_driver.backend import Backend, Sample
 from pms_driver.comedi_backend import ComediBackend
-from pms_driver.errors import BackendError, DriverError
+from pms_driver.errors import BackendError, DriverError, SampleMissed
 from pms_driver.node_tools import Param, ParameterBinding, StartupError, run_node
 from pms_driver.safety import CommandGate, SafetyLimits
 from pms_driver.serial_backend import SerialBackend
@@ -183,6 +185,9 @@ class DriverNode(Node):
         self._lockstep_timeouts = 0
         self._faults = 0
         self._last_fault = ''
+        self._missed_samples = 0
+        self._misses_reported = 0
+        self._last_miss = ''
         self._faults_reported = 0
         self._time_ns = 0
         self._diag_mark = (time.monotonic(), 0)
@@ -348,6 +353,11 @@ class DriverNode(Node):
             try:
                 with self._lock:
                     self._sample = self._backend.sample()
+            except SampleMissed as error:
+                self._missed_samples += 1
+                self._last_miss = str(error)
+                self._apply_realtime(self._gate.select(now=self._now()))
+                continue
             except BackendError as error:
                 self._on_fault(error)
                 continue
@@ -391,11 +401,16 @@ class DriverNode(Node):
         state = self._backend.state()
         new_faults = self._faults - self._faults_reported
         self._faults_reported = self._faults
+        new_misses = self._missed_samples - self._misses_reported
+        self._misses_reported = self._missed_samples
         gate = self._gate
         level = DiagnosticStatus.OK
         message = 'ok'
         if new_faults:
             level, message = DiagnosticStatus.ERROR, f'{new_faults} fault(s): {self._last_fault}'
+        elif new_misses:
+            level, message = (DiagnosticStatus.WARN,
+                              f'{new_misses} sample(s) missed: {self._last_miss}')
         elif not state.startswith('ok'):
             level, message = DiagnosticStatus.WARN, state
         elif gate.timed_out:
@@ -409,7 +424,8 @@ class DriverNode(Node):
             'overruns': self._overruns, 'watchdog_trips': gate.watchdog_trips,
             'saturated_commands': gate.saturated, 'rejected_commands': gate.rejected,
             'commands': gate.commands, 'lockstep_timeouts': self._lockstep_timeouts,
-            'faults': self._faults, 'last_fault': self._last_fault, 'enabled': gate.enabled,
+            'faults': self._faults, 'last_fault': self._last_fault,
+            'missed_samples': self._missed_samples, 'enabled': gate.enabled,
         }
         counters = getattr(self._backend, 'counters', None)
         if counters is not None:

@@ -1,6 +1,6 @@
 """Exceptions of pms_driver."""
 
-__all__ = ['DriverError', 'BackendError', 'BackendUnavailable']
+__all__ = ['DriverError', 'BackendError', 'SampleMissed', 'BackendUnavailable']
 
 
 class DriverError(Exception):
@@ -9,6 +9,11 @@ class DriverError(Exception):
 
 class BackendError(DriverError):
     """The device failed (lost, timed out, bad data); the driver drives 0 V and reconnects."""
+
+
+class SampleMissed(BackendError):
+    """One sample did not arrive in time, but the device is connected and holds its output:
+    the driver skips the sample and keeps the command (the watchdog still runs)."""
 
 
 class BackendUnavailable(DriverError):

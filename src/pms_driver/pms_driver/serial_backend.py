@@ -26,7 +26,7 @@ from typing import Callable
 from pms_driver import calibration
 from pms_driver.calibration import (CalibrationError, DacCalibration, EncoderCalibration,
                                     LinearCalibration, Unwrapper)
-from pms_driver.errors import BackendError, BackendUnavailable
+from pms_driver.errors import BackendError, BackendUnavailable, SampleMissed
 from pms_driver.serial_protocol import (PROTOCOL_VERSION, BridgeSample, Command, Counters,
                                         Decoder, GetCounters, Hello, HelloAck, Message,
                                         Received, Request, Status, Zero, encode)
@@ -38,6 +38,8 @@ __all__ = ['SerialBackend']
 _HELLO_INTERVAL = 0.1
 #: attempts of the ZERO round trip in reset() (it is idempotent)
 _RESET_ATTEMPTS = 3
+#: this many SAMPLE timeouts in a row are a fault (0 V); fewer are missed samples
+_MISSES_BEFORE_FAULT = 3
 
 _HOST_COUNTERS = ('samples', 'timeouts', 'stale_samples', 'unexpected_frames',
                   'write_timeouts', 'command_resends', 'dac_clamped', 'disconnects',
@@ -233,9 +235,11 @@ class SerialBackend:
 
         Raises
         ------
+        SampleMissed
+            No SAMPLE within ``timeout``, fewer than three times in a row.
         BackendError
-            No SAMPLE within ``timeout``, the port failed, or the bridge is being
-            reconnected; the message says which.
+            No SAMPLE within ``timeout`` three times in a row, the port failed, or the
+            bridge is being reconnected; the message says which.
         """
         self._require_open()
         if self._bridge is None:
@@ -504,6 +508,8 @@ class SerialBackend:
         if silent > self._stall_timeout:
             return self._lose(f'bridge stalled: no SAMPLE for {silent:.3g} s')
         self._state = f'degraded: {message}'
+        if self._consecutive_timeouts < _MISSES_BEFORE_FAULT:
+            return SampleMissed(f'serial: {message}')
         return BackendError(f'serial: {message}')
 
     def _accept(self, report: BridgeSample, *, at: float | None = None) -> Sample:

@@ -18,10 +18,12 @@ import pytest
 
 import pms_driver
 import pms_sim
-from pms_driver.errors import BackendError, BackendUnavailable
+from pms_driver.errors import BackendError, BackendUnavailable, SampleMissed
 from pms_driver.serial_backend import SerialBackend
-from pms_driver.serial_emulator import EMULATOR_BOARD_ID, send_control
+from pms_driver.serial_emulator import EMULATOR_BOARD_ID
 from pms_driver.serial_protocol import HelloAck, encode
+
+from emulator_process import Emulator
 
 K_IDEAL = 168.28  # rad/s per V, SPEC §1
 TAU = 10.17e-3  # s
@@ -29,71 +31,6 @@ PERIOD = 0.01  # s, the tick of these tests
 DAC_STEP = 2.5 / 2047  # V, the emulator's default DAC
 #: a fault test waits this long for a SAMPLE, so a busy test machine does not add timeouts
 PATIENT = 0.2  # s
-
-
-class Emulator:
-    """A running emulator process: its link (the port), control socket and stdout."""
-
-    def __init__(self, tmp_path, *args):
-        self.link = tmp_path / 'bridge'
-        self.control_path = tmp_path / 'control.sock'
-        paths = [str(Path(module.__file__).parents[1]) for module in (pms_driver, pms_sim)]
-        env = dict(os.environ, PYTHONPATH=os.pathsep.join(
-            paths + [p for p in [os.environ.get('PYTHONPATH')] if p]))
-        self.stderr = open(tmp_path / 'emulator.stderr', 'w+')
-        self.process = subprocess.Popen(
-            [sys.executable, '-m', 'pms_driver.serial_emulator', '--link', str(self.link),
-             '--control', str(self.control_path), *args],
-            stdout=subprocess.PIPE, stderr=self.stderr, env=env)
-        self._output = b''
-        try:
-            first = self.readline(timeout=30.0)
-            assert first.startswith('serial_emulator: listening on /dev/'), first + self.errors()
-            self.device = first.rsplit(' ', 1)[1]
-            assert self.readline(timeout=5.0) == \
-                f'serial_emulator: link {self.link} -> {self.device}'
-            assert self.readline(timeout=5.0).startswith('serial_emulator: control socket')
-        except BaseException:
-            self.stop()  # never leave a half-started emulator running
-            raise
-
-    def readline(self, *, timeout):
-        """The next stdout line, waiting at most ``timeout`` [s] for it."""
-        deadline = time.monotonic() + timeout
-        fd = self.process.stdout.fileno()
-        while b'\n' not in self._output:
-            ready, _, _ = select.select([fd], [], [], max(0.0, deadline - time.monotonic()))
-            chunk = os.read(fd, 4096) if ready else b''
-            assert chunk, f'no line from the emulator within {timeout} s: {self.errors()}'
-            self._output += chunk
-        line, self._output = self._output.split(b'\n', 1)
-        return line.decode()
-
-    def errors(self):
-        self.stderr.seek(0)
-        return self.stderr.read()
-
-    def control(self, line):
-        reply = send_control(self.control_path, line)
-        assert reply.startswith('ok'), reply
-        return reply
-
-    def status(self):
-        reply = self.control('status')
-        return dict(item.split('=', 1) for item in reply.split()[1:])
-
-    def stop(self, sig=signal.SIGINT):
-        """Stop by PID: the signal, then SIGKILL if it has not exited in 5 s."""
-        if self.process.poll() is None:
-            self.process.send_signal(sig)
-            try:
-                self.process.wait(timeout=5.0)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait()
-        self.process.stdout.close()
-        self.stderr.close()
-        return self.process.returncode
 
 
 @pytest.fixture
@@ -200,13 +137,29 @@ def test_a_lost_sample_times_out_and_is_counted(emulator, backends, fault, count
     backend = make_backend(emulator, backends, timeout=PATIENT)
     backend.open(sample_time=PERIOD)
     emulator.control(fault)
-    with pytest.raises(BackendError, match='no SAMPLE .* within 200 ms'):
+    with pytest.raises(SampleMissed, match='no SAMPLE .* within 200 ms'):
         backend.sample()
     assert backend.state().startswith('degraded: no SAMPLE')
     backend.sample()  # the next frame shows the gap / the link works again
     counts = backend.counters()
     assert counts[counter] == 1 and counts['timeouts'] == 1
     assert backend.state() == 'ok'
+
+
+def test_three_lost_samples_in_a_row_are_a_fault(emulator, backends):
+    backend = make_backend(emulator, backends, timeout=PATIENT, stall_timeout=5.0)
+    backend.open(sample_time=PERIOD)
+    emulator.control('drop 3')
+    errors = []
+    for _ in range(3):
+        with pytest.raises(BackendError) as caught:
+            backend.sample()
+        errors.append(caught.value)
+    # two missed samples keep the command; the third in a row is a device fault (0 V)
+    assert [isinstance(error, SampleMissed) for error in errors] == [True, True, False]
+    assert '3 in a row' in str(errors[2])
+    backend.sample()
+    assert backend.counters()['timeouts'] == 3 and backend.state() == 'ok'
 
 
 def test_garbage_is_skipped_without_losing_the_sample(emulator, backends):
