@@ -152,7 +152,8 @@ def overshoot_damping(overshoot: float) -> float:
     return -log / math.sqrt(math.pi ** 2 + log ** 2)
 
 
-def closed_loop(*, model: FirstOrderModel, gains: PidGains, loop: str = 'velocity'):
+def closed_loop(*, model: FirstOrderModel, gains: PidGains, loop: str = 'velocity',
+                dead_time: float = 0.0):
     """Return the linear closed loop (no clamp) from r to [y, u] as a StateSpace.
 
     The controller is :class:`~pms_controllers.pid.Pid`'s law in continuous time:
@@ -168,6 +169,9 @@ def closed_loop(*, model: FirstOrderModel, gains: PidGains, loop: str = 'velocit
         Controller gains (validated here).
     loop : {'velocity', 'position'}
         Which measurement is fed back.
+    dead_time : float
+        Dead time before the plant [s], as a third-order Pade approximant (for simulating a
+        rig's loop; the designs themselves stay delay-free).
 
     Returns
     -------
@@ -182,9 +186,12 @@ def closed_loop(*, model: FirstOrderModel, gains: PidGains, loop: str = 'velocit
             loop == 'velocity' or gains.derivative_setpoint_weight > 0.0):
         raise DesignError('a linear model of this D term needs '
                           'derivative_filter_time_constant > 0 (a pure derivative)')
+    _check_delay(dead_time)
     y = 'w' if loop == 'velocity' else 'theta'
-    blocks = [control.tf(model.transfer_function(), inputs='u', outputs='w',
-                         name='plant'),
+    plant = model.transfer_function()
+    if dead_time > 0.0:
+        plant = plant * control.tf(*control.pade(dead_time, 3))
+    blocks = [control.tf(plant, inputs='u', outputs='w', name='plant'),
               control.ss([], [], [], [[gains.p * gains.setpoint_weight
                                        + gains.feedforward_gain, -gains.p]],
                          inputs=['r', y], outputs='up', name='proportional')]
@@ -276,7 +283,7 @@ def measured_step_metrics(t: ArrayLike, y: ArrayLike, *, initial: float = 0.0,
     """
     t = np.asarray(t, dtype=float) - t[0]
     y = np.asarray(y, dtype=float) - initial
-    dt = t[1] - t[0]
+    dt = float(np.median(np.diff(t)))  # realtime stamps jitter
     final = float(np.mean(y[t >= t[-1] - final_window]))
     half = int(round(window / dt)) // 2
     if half > 0:
@@ -287,7 +294,7 @@ def measured_step_metrics(t: ArrayLike, y: ArrayLike, *, initial: float = 0.0,
 
 
 def simulate_linear(*, model: FirstOrderModel, gains: PidGains, loop: str,
-                    t: ArrayLike, setpoint: ArrayLike) -> LoopResponse:
+                    t: ArrayLike, setpoint: ArrayLike, dead_time: float = 0.0) -> LoopResponse:
     """Simulate the linear closed loop (no clamp) for any setpoint signal.
 
     For comparing simulation with a rig run: pass the run's evenly spaced sample times
@@ -305,11 +312,13 @@ def simulate_linear(*, model: FirstOrderModel, gains: PidGains, loop: str,
         Evenly spaced times [s].
     setpoint : array_like
         r at those times [rad/s or rad].
+    dead_time : float
+        Dead time of the loop [s] (see :func:`closed_loop`).
     """
     times = np.asarray(t, dtype=float)
     reference = np.broadcast_to(np.asarray(setpoint, dtype=float), times.shape)
-    response = control.forced_response(closed_loop(model=model, gains=gains, loop=loop),
-                                       timepts=times, inputs=reference)
+    system = closed_loop(model=model, gains=gains, loop=loop, dead_time=dead_time)
+    response = control.forced_response(system, timepts=times, inputs=reference)
     return LoopResponse(t=times, setpoint=np.array(reference), output=response.outputs[0],
                         voltage=response.outputs[1])
 
@@ -469,7 +478,17 @@ class VelocityPiDesign:
         The chosen design meets both.
     margins : dict of str to float
         Phase margin [deg], crossover [rad/s], delay margin [s] of the loop, and the phase
-        margin left after the model's dead time [deg].
+        margin left after ``dead_time`` [deg].
+    speed_ratio : float
+        wn tau of the design: the requested one, or less where the dead time leaves less
+        than ``min_phase_margin`` at it.
+    requested_speed_ratio : float
+        The speed ratio asked for.
+    dead_time : float
+        The loop's dead time the design allowed for: the model's delay plus the loop's
+        sample-and-hold and computation delay [s].
+    min_phase_margin : float
+        Phase margin the dead time must leave [deg].
     linear_step_limit : float
         Largest setpoint step from rest that stays within the clamp [rad/s].
     undershoot : str
@@ -486,6 +505,10 @@ class VelocityPiDesign:
     max_settling_time: float
     meets_spec: bool
     margins: dict[str, float]
+    speed_ratio: float
+    requested_speed_ratio: float
+    dead_time: float
+    min_phase_margin: float
     linear_step_limit: float
     undershoot: str
 
@@ -496,6 +519,11 @@ class PositionDesign:
 
     Parameters
     ----------
+    model : FirstOrderModel
+        The model of the root loci and gains: the plant, with the loop's dead time added to
+        its time constant (``dead_time``).
+    dead_time : float
+        The plant model's delay plus the loop's sample-and-hold and computation delay [s].
     overshoot : float
         Target overshoot of the P loop [%].
     damping : float
@@ -520,14 +548,16 @@ class PositionDesign:
     p_poles, tachometer_poles : numpy.ndarray
         The designs' closed-loop poles [rad/s].
     p_margins, tachometer_margins : dict of str to float
-        Phase margin [deg], crossover [rad/s], delay margin [s], phase margin left after
-        the model's dead time [deg].
+        Phase margin [deg], crossover [rad/s], delay margin [s] of the loops on the plant
+        model, and the phase margin left after ``dead_time`` [deg].
     time_step : float
         Resolution of the metrics' time grid [s] (rise times are compared within it).
     responses : dict of str to LoopResponse
         Unit-step responses 'P' and 'P + tachometer'.
     """
 
+    model: FirstOrderModel
+    dead_time: float
     overshoot: float
     damping: float
     p_gains: PidGains
@@ -596,12 +626,15 @@ class Design:
                 'natural_frequency': pi.natural_frequency, 'zero': pi.zero,
                 'poles': _complex_list(pi.poles),
                 'max_overshoot': pi.max_overshoot, 'max_settling_time': pi.max_settling_time,
-                'meets_spec': pi.meets_spec, **pi.margins,
+                'meets_spec': pi.meets_spec, **pi.margins, 'speed_ratio': pi.speed_ratio,
+                'requested_speed_ratio': pi.requested_speed_ratio, 'dead_time': pi.dead_time,
+                'min_phase_margin': pi.min_phase_margin,
                 'linear_step_limit': pi.linear_step_limit,
                 'linear_step_limit_rpm': pi.linear_step_limit * RPM_PER_RAD_PER_S,
                 'metrics': {key: value.as_dict() for key, value in pi.metrics.items()},
                 'undershoot': pi.undershoot},
             'position_p': {
+                'design_tau': pos.model.tau, 'dead_time': pos.dead_time,
                 'overshoot_target': pos.overshoot, 'damping': pos.damping,
                 'p': pos.p_gains.p, 'poles': _complex_list(pos.p_poles), **pos.p_margins,
                 'metrics': pos.p_metrics.as_dict()},
@@ -616,6 +649,11 @@ class Design:
 
 def _complex_list(values: np.ndarray) -> list[list[float]]:
     return [[float(value.real), float(value.imag)] for value in np.asarray(values, complex)]
+
+
+def _check_delay(loop_delay: float) -> None:
+    if not (math.isfinite(loop_delay) and loop_delay >= 0.0):
+        raise DesignError(f'loop_delay must be finite and >= 0 [s], got {loop_delay!r}')
 
 
 def _check_model(model: FirstOrderModel) -> None:
@@ -699,7 +737,8 @@ def design_velocity_p(*, model: FirstOrderModel, kp_rpm: Sequence[float] = (0.01
 
 def design_velocity_pi(*, model: FirstOrderModel, speed_ratio: float = 2.0,
                        max_overshoot: float = 3.0, max_settling_time: float = 0.5,
-                       u_clamp: tuple[float, float] = (-2.5, 2.5)) -> VelocityPiDesign:
+                       u_clamp: tuple[float, float] = (-2.5, 2.5), loop_delay: float = 0.0,
+                       min_phase_margin: float = 65.0) -> VelocityPiDesign:
     """Velocity PI by pole placement of a critically damped closed loop.
 
     With C = p + i / s the closed loop is k (p s + i) / (tau s^2 + (1 + k p) s + k i).
@@ -711,8 +750,10 @@ def design_velocity_pi(*, model: FirstOrderModel, speed_ratio: float = 2.0,
     setpoint path only: the load-disturbance response keeps both poles.
 
     speed_ratio = 2 (closed loop twice as fast as the motor) keeps the control effort
-    moderate (phase margin and delay margin reported for the rig's sample-and-hold and
-    computation delay); speed_ratio = 1 is the classic cancellation of the plant pole.
+    moderate; speed_ratio = 1 is the classic cancellation of the plant pole. The model
+    neglects the loop's dead time (model delay + ``loop_delay``): where it would leave less
+    than ``min_phase_margin`` at the crossover, the speed ratio is lowered until it leaves
+    exactly that (a realtime loop at 500 Hz has some 4.5 ms, which takes 2 down to 1).
 
     Parameters
     ----------
@@ -726,13 +767,37 @@ def design_velocity_pi(*, model: FirstOrderModel, speed_ratio: float = 2.0,
         Specification, 2 % settling [s].
     u_clamp : tuple of float
         The clamp [V] written with the gains.
+    loop_delay : float
+        Dead time of the loop beyond the model's delay: sample-and-hold (half a period) and
+        computation delay [s].
+    min_phase_margin : float
+        Phase margin the dead time must leave [deg].
     """
     _check_model(model)
     if not speed_ratio >= 0.5:
         raise DesignError(f'speed_ratio must be >= 0.5 (p >= 0), got {speed_ratio!r}')
-    wn = speed_ratio / model.tau
-    p = (2.0 * wn * model.tau - 1.0) / model.k
-    i = model.tau * wn ** 2 / model.k
+    _check_delay(loop_delay)
+    if not 0.0 < min_phase_margin < 90.0:
+        raise DesignError(f'min_phase_margin must be in (0, 90) deg, got {min_phase_margin!r}')
+    dead_time = model.delay + loop_delay
+    plant = model.transfer_function()
+
+    def pi_terms(ratio: float) -> tuple[float, float, float]:
+        wn = ratio / model.tau
+        return wn, (2.0 * wn * model.tau - 1.0) / model.k, model.tau * wn ** 2 / model.k
+
+    def margins(ratio: float) -> dict[str, float]:
+        _, p, i = pi_terms(ratio)
+        return _margins(control.tf([p, i], [1.0, 0.0]) * plant, dead_time)
+
+    def margin_excess(ratio: float) -> float:
+        return margins(ratio)['phase_margin_after_delay'] - min_phase_margin
+
+    ratio = speed_ratio
+    if margin_excess(ratio) < 0.0:
+        ratio = 0.5 if margin_excess(0.5) < 0.0 else float(
+            brentq(margin_excess, 0.5, speed_ratio, xtol=1e-6))
+    wn, p, i = pi_terms(ratio)
     zero = i / p if p > 0.0 else math.inf
     weight = min(1.0, zero / wn)
     base = PidGains(p=p, i=i, u_clamp_min=u_clamp[0], u_clamp_max=u_clamp[1],
@@ -753,9 +818,9 @@ def design_velocity_pi(*, model: FirstOrderModel, speed_ratio: float = 2.0,
     return VelocityPiDesign(
         gains=gains, natural_frequency=wn, zero=zero, poles=np.asarray(poles),
         metrics=metrics, responses=responses, max_overshoot=max_overshoot,
-        max_settling_time=max_settling_time, meets_spec=bool(meets),
-        margins=_margins(control.tf([p, i], [1.0, 0.0]) * model.transfer_function(),
-                         model.delay),
+        max_settling_time=max_settling_time, meets_spec=bool(meets), margins=margins(ratio),
+        speed_ratio=ratio, requested_speed_ratio=float(speed_ratio), dead_time=dead_time,
+        min_phase_margin=float(min_phase_margin),
         linear_step_limit=float(u_clamp[1] / design.peak_voltage),
         undershoot=_undershoot_text(metrics, chosen, zero, wn, weight))
 
@@ -805,7 +870,8 @@ def _damping_gain(loop_gain, damping: float) -> float:
 
 def design_position(*, model: FirstOrderModel, overshoot: float = 10.0,
                     tachometer_overshoot: float = 2.0,
-                    u_clamp: tuple[float, float] = (-2.5, 2.5)) -> PositionDesign:
+                    u_clamp: tuple[float, float] = (-2.5, 2.5),
+                    loop_delay: float = 0.0) -> PositionDesign:
     """Position P for an overshoot, then tachometer feedback for less at the same rise time.
 
     P: the closed loop k Kp / (tau s^2 + s + k Kp) of H(s) = G(s) / s; Kp is where the root
@@ -814,6 +880,10 @@ def design_position(*, model: FirstOrderModel, overshoot: float = 10.0,
     k Kp / (tau s^2 + (1 + k Kd) s + k Kp); for each Kd, Kp is put at the damping of
     ``tachometer_overshoot`` on the locus of G / (1 + Kd G) / s, and Kd is chosen so the
     10-90 % rise time equals the P loop's.
+
+    The loop's dead time (model delay + ``loop_delay``) is added to tau before the design
+    (a lag of the same average residence time): the delay-free design overshoots by half as
+    much again on a rig (15 % instead of 10 % at 1 kHz, 20 % in realtime at 500 Hz).
 
     Parameters
     ----------
@@ -825,11 +895,20 @@ def design_position(*, model: FirstOrderModel, overshoot: float = 10.0,
         Overshoot with tachometer feedback [%], below ``overshoot``.
     u_clamp : tuple of float
         The clamp [V] written with the gains.
+    loop_delay : float
+        Dead time of the loop beyond the model's delay: sample-and-hold (half a period) and
+        computation delay [s].
     """
     _check_model(model)
+    _check_delay(loop_delay)
     if not tachometer_overshoot < overshoot:
         raise DesignError(f'tachometer_overshoot ({tachometer_overshoot!r} %) must be below '
                           f'overshoot ({overshoot!r} %)')
+    dead_time = model.delay + loop_delay
+    true_plant = model.transfer_function()
+    if dead_time > 0.0:
+        model = dataclasses.replace(model, tau=model.tau + dead_time, delay=0.0,
+                                    method=f'{model.method}, dead time added to tau')
     plant = model.transfer_function()
     encoder = control.tf([1.0], [1.0, 0.0])
     zeta = overshoot_damping(overshoot)
@@ -869,22 +948,23 @@ def design_position(*, model: FirstOrderModel, overshoot: float = 10.0,
         responses[label] = simulate_linear(model=model, gains=gains, loop='position',
                                            t=grid, setpoint=np.ones_like(grid))
     return PositionDesign(
-        overshoot=float(overshoot), damping=zeta, p_gains=p_gains, p_metrics=p_metrics,
+        model=model, dead_time=dead_time, overshoot=float(overshoot), damping=zeta,
+        p_gains=p_gains, p_metrics=p_metrics,
         tachometer_overshoot=float(tachometer_overshoot), tachometer_damping=zeta_tacho,
         tachometer_gains=tacho_gains,
         tachometer_metrics=step_metrics(system=tacho_loop, t=grid),
         locus_gains=multipliers, p_locus=loci['p'], tachometer_locus=loci['tachometer'],
         p_poles=np.asarray(p_loop.poles()), tachometer_poles=np.asarray(tacho_loop.poles()),
-        p_margins=_margins(p_gains.p * plant * encoder, model.delay),
-        tachometer_margins=_margins(control.tf([kd, tacho_gains.p], [1.0, 0.0]) * plant,
-                                    model.delay),
+        p_margins=_margins(p_gains.p * true_plant * encoder, dead_time),
+        tachometer_margins=_margins(control.tf([kd, tacho_gains.p], [1.0, 0.0]) * true_plant,
+                                    dead_time),
         time_step=float(grid[1] - grid[0]), responses=responses)
 
 
 def design_controllers(*, model: FirstOrderModel, setpoint: float = 1000.0 / RPM_PER_RAD_PER_S,
                        sample_time: float = 1e-3, speed_ratio: float = 2.0,
                        position_overshoot: float = 10.0,
-                       tachometer_overshoot: float = 2.0) -> Design:
+                       tachometer_overshoot: float = 2.0, loop_delay: float = 0.0) -> Design:
     """Run the velocity P, velocity PI and position designs for ``model``.
 
     Parameters
@@ -899,6 +979,9 @@ def design_controllers(*, model: FirstOrderModel, setpoint: float = 1000.0 / RPM
         Velocity PI closed-loop double pole wn tau (see :func:`design_velocity_pi`).
     position_overshoot, tachometer_overshoot : float
         Position-loop overshoot targets [%] without and with tachometer feedback.
+    loop_delay : float
+        Dead time of the loop beyond the model's delay [s]: half a sample period for the
+        sample-and-hold, plus the computation delay (up to a period in realtime).
 
     Examples
     --------
@@ -912,9 +995,11 @@ def design_controllers(*, model: FirstOrderModel, setpoint: float = 1000.0 / RPM
         model=model, open_loop=step_metrics(system=model.transfer_function()),
         velocity_p=design_velocity_p(model=model, setpoint=setpoint,
                                      sample_time=sample_time),
-        velocity_pi=design_velocity_pi(model=model, speed_ratio=speed_ratio),
+        velocity_pi=design_velocity_pi(model=model, speed_ratio=speed_ratio,
+                                       loop_delay=loop_delay),
         position=design_position(model=model, overshoot=position_overshoot,
-                                 tachometer_overshoot=tachometer_overshoot))
+                                 tachometer_overshoot=tachometer_overshoot,
+                                 loop_delay=loop_delay))
 
 
 def parameter_file(*, gains: PidGains) -> dict[str, Any]:
@@ -1147,11 +1232,11 @@ def write_design(design: Design, *, output: str | Path) -> list[Path]:
     model = design.model
     pi, position = design.velocity_pi, design.position
     origin = (f'designed by `ros2 run pms_controllers design` for k = {model.k:.5g} rad/s per '
-              f'V, tau = {model.tau:.5g} s')
+              f'V, tau = {model.tau:.5g} s, loop dead time {pi.dead_time:.3g} s')
     files = (
         ('velocity_controller', pi.gains, 'velocity',
-         f'velocity PI, closed-loop double pole at {-pi.natural_frequency:.4g} rad/s, '
-         f'setpoint weight cancelling the PI zero; {origin}'),
+         f'velocity PI, closed-loop double pole at {-pi.natural_frequency:.4g} rad/s '
+         f'(wn tau {pi.speed_ratio:.3g}), setpoint weight cancelling the PI zero; {origin}'),
         ('position_controller', position.tachometer_gains, 'position',
          f'position P + tachometer feedback (d acts on the tachometer speed), '
          f'{position.tachometer_overshoot:g} % overshoot at the rise time of P alone; '

@@ -40,6 +40,11 @@ def _parser() -> argparse.ArgumentParser:
                         help='controller period of the clamped simulation [s] (default 0.001)')
     parser.add_argument('--speed-ratio', type=float, default=2.0,
                         help='velocity PI closed-loop double pole wn tau (default 2)')
+    parser.add_argument('--loop-delay', type=float, default=0.0,
+                        help="the loop's dead time beyond the model's delay [s]: half the "
+                        'sample period (hold) plus the computation delay, up to a period in '
+                        'realtime (default 0); slows the PI and adds to tau for the position '
+                        'design')
     parser.add_argument('--position-overshoot', type=float, default=10.0,
                         help='position P overshoot [%%] (default 10)')
     parser.add_argument('--tachometer-overshoot', type=float, default=2.0,
@@ -63,7 +68,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             model=model, setpoint=args.setpoint_rpm / RPM_PER_RAD_PER_S,
             sample_time=args.sample_time, speed_ratio=args.speed_ratio,
             position_overshoot=args.position_overshoot,
-            tachometer_overshoot=args.tachometer_overshoot)
+            tachometer_overshoot=args.tachometer_overshoot, loop_delay=args.loop_delay)
         write_design(design, output=args.output)
     except (PmsControllersError, PmsSimError, ValueError) as error:
         print(f'design: error: {" ".join(str(error).split())}', file=sys.stderr)

@@ -293,3 +293,57 @@ def test_measured_step_metrics_see_through_tachometer_noise():
     assert smoothed['SettlingTime'] == pytest.approx(tau * np.log(50), abs=5 * dt)
     assert smoothed['RiseTime'] == pytest.approx(tau * np.log(9), abs=3 * dt)
     assert measured_step_metrics(t, noisy)['SettlingTime'] > smoothed['SettlingTime']
+
+
+# ---- the loop's dead time ------------------------------------------------------------------
+#: Table-1 lag beyond the dominant pole (1.16 ms) and a realtime loop at 500 Hz (hold T/2
+#: plus a period of computation): the dead time a rig's loop has that MODEL leaves out.
+LAGGED = FirstOrderModel(k=MODEL.k, tau=MODEL.tau, delay=1.16e-3)
+REALTIME_LOOP = 3e-3
+
+
+def delayed_overshoot(gains, loop, dead_time):
+    t = np.linspace(0.0, 0.3, 6001)
+    response = simulate_linear(model=MODEL, gains=gains, loop=loop, t=t,
+                               setpoint=np.ones_like(t), dead_time=dead_time)
+    return 100.0 * (response.output.max() - 1.0)
+
+
+def test_dead_time_slows_the_pi_to_the_wanted_phase_margin():
+    dead_time = LAGGED.delay + REALTIME_LOOP
+    fast = design_velocity_pi(model=MODEL, speed_ratio=2.0)
+    pi = design_velocity_pi(model=LAGGED, speed_ratio=2.0, loop_delay=REALTIME_LOOP)
+    assert pi.requested_speed_ratio == 2.0 and 0.5 < pi.speed_ratio < 1.5
+    assert pi.dead_time == pytest.approx(dead_time)
+    assert pi.margins['phase_margin_after_delay'] == pytest.approx(65.0, abs=1e-3)
+    assert pi.meets_spec
+    # with that dead time the delay-free design overshoots; the slower one does not
+    assert delayed_overshoot(fast.gains, 'velocity', dead_time) > 10.0
+    assert delayed_overshoot(pi.gains, 'velocity', dead_time) < 3.0
+
+
+def test_a_short_dead_time_keeps_the_requested_speed():
+    pi = design_velocity_pi(model=MODEL, speed_ratio=2.0, loop_delay=0.5e-3)
+    assert pi.speed_ratio == 2.0 and pi.margins['phase_margin_after_delay'] > 65.0
+
+
+def test_position_design_adds_the_dead_time_to_tau():
+    dead_time = LAGGED.delay + REALTIME_LOOP
+    free = design_position(model=MODEL)
+    aware = design_position(model=LAGGED, loop_delay=REALTIME_LOOP)
+    assert aware.dead_time == pytest.approx(dead_time)
+    assert aware.model.tau == pytest.approx(MODEL.tau + dead_time)
+    zeta = overshoot_damping(10.0)
+    assert aware.p_gains.p == pytest.approx(1.0 / (4 * zeta ** 2 * aware.model.tau * MODEL.k),
+                                            rel=1e-6)
+    # on the loop with the dead time the aware gain comes closer to the 10 % asked for
+    errors = [abs(delayed_overshoot(d.p_gains, 'position', dead_time) - 10.0)
+              for d in (free, aware)]
+    assert errors[1] < errors[0] / 2
+
+
+@pytest.mark.parametrize('bad', [-1e-3, math.nan, math.inf])
+def test_bad_loop_delay_is_refused(bad):
+    for design_function in (design_velocity_pi, design_position):
+        with pytest.raises(DesignError, match='loop_delay'):
+            design_function(model=MODEL, loop_delay=bad)
