@@ -205,6 +205,12 @@ def write_report(options: LabOptions, *, answers: dict, open_loop: dict, identif
     report.section('Q12', 'velocity PI design: overshoot < 3 %, settling < 0.5 s', results=pi)
     report.text(f'p = {pi["p"]:.4g} V s/rad, i = {pi["i"]:.4g} V/rad, setpoint weight b = '
                 f'{pi["setpoint_weight"]:.3g}; meets the specification: {pi["meets_spec"]}.')
+    report.text(f'Both closed-loop poles at -{pi["natural_frequency"]:.4g} rad/s, wn tau = '
+                f'{pi["speed_ratio"]:.3g} (asked: {pi["requested_speed_ratio"]:.3g}): the '
+                f"loop's dead time of {pi['dead_time'] * 1e3:.3g} ms (model delay, hold and "
+                f'computation) leaves {pi["phase_margin_after_delay"]:.3g} deg of phase margin '
+                f'at {pi["crossover_frequency"]:.4g} rad/s (at least '
+                f'{pi["min_phase_margin"]:.3g} deg wanted).')
     report.table(['variant', 'rise [ms]', 'settling [ms]', 'overshoot [%]', 'undershoot [%]'],
                  [[name, v['rise_time'] * 1e3, v['settling_time'] * 1e3, v['overshoot'],
                    v['undershoot']] for name, v in pi['metrics'].items()])
@@ -230,13 +236,19 @@ def write_report(options: LabOptions, *, answers: dict, open_loop: dict, identif
 
     # ---- Q14-Q18 ------------------------------------------------------------------------
     pos_p, pos_t = design_numbers['position_p'], design_numbers['position_tachometer']
+    position_model = design.position.model
     report.section('Q14', 'position plant H(s) = G(s)/s', results={
         'k': design.model.k, 'tau': design.model.tau})
     report.text(f'H(s) = {design.model.k:.5g} / (s ({design.model.tau:.4g} s + 1)) rad per V: '
                 'an integrator, so the open-loop step response is a ramp (no steady state).')
-    report.section('Q15', 'position P control: root locus', results={'poles': pos_p['poles']})
-    k, tau = design.model.k, design.model.tau
-    report.text(f'Closed loop k Kp / (tau s^2 + s + k Kp): the poles start at 0 and '
+    report.section('Q15', 'position P control: root locus', results={
+        'poles': pos_p['poles'], 'design_tau': position_model.tau,
+        'dead_time': design.position.dead_time})
+    k, tau = position_model.k, position_model.tau
+    report.text(f"The design adds the loop's dead time ({design.position.dead_time * 1e3:.3g} "
+                f'ms) to tau: tau = {tau * 1e3:.4g} ms, a lag of the same average residence '
+                'time, so the rig overshoots by what the design says. Closed loop '
+                f'k Kp / (tau s^2 + s + k Kp): the poles start at 0 and '
                 f'{-1 / tau:.4g} rad/s, meet at {-0.5 / tau:.4g} rad/s for Kp = 1/(4 tau k) = '
                 f'{1 / (4 * tau * k):.4g} V/rad and leave the real axis vertically: more gain '
                 'gives a faster but less damped response, never instability (in continuous '
@@ -268,7 +280,8 @@ def write_report(options: LabOptions, *, answers: dict, open_loop: dict, identif
         ['P + Kd, rig', *_metrics_rows(t_run['rig_metrics'], scale=deg)],
         ['P + Kd, simulation', *_metrics_rows(t_run['simulation_metrics'], scale=deg)]])
     report.text('Friction and the dead zone leave a small steady-state position error on the '
-                'rig that the linear simulation does not have.')
+                'rig that the linear simulation does not have, and damp the overshoot of a '
+                'step this small (Coulomb friction is a fixed torque against the motion).')
     for name, entry, label in (('q18_position_p', p_run, 'P'),
                                ('q18_position_tachometer', t_run, 'P + tachometer feedback')):
         report.figure(_plot_comparison(entry, figures / f'{name}.png',

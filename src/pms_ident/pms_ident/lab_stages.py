@@ -172,6 +172,25 @@ def measured_step(t: np.ndarray, y: np.ndarray, *, setpoint: float,
             'peak_voltage': float('nan')}
 
 
+# ---- the design ---------------------------------------------------------------------------
+#: identification methods by preference for the design: the step fit with a dead time first
+#: (the plant's lags that the first-order model drops), then the handout's log-slope method
+DESIGN_METHODS = ('step_nonlinear', 'step', 'frequency')
+
+
+def design_model(models: dict[str, Any]):
+    """The identified model the controllers are designed for (see DESIGN_METHODS)."""
+    return next(models[method] for method in DESIGN_METHODS if method in models)
+
+
+def loop_delay(options: LabOptions) -> float:
+    """The loop's dead time beyond the plant model [s]: the hold's half period, plus in
+    realtime up to a whole period of computation and transport (the controller answers
+    after the sample, and the command acts from its arrival)."""
+    period = 1.0 / options.rate_hz
+    return period / 2.0 + (0.0 if options.lockstep else period)
+
+
 # ---- the run -----------------------------------------------------------------------------
 def run_lab(options: LabOptions, *, env: dict, domain: int) -> Path:
     """Run every stage and write the report; return the page's path."""
@@ -191,11 +210,11 @@ def run_lab(options: LabOptions, *, env: dict, domain: int) -> Path:
     try:
         open_loop = open_loop_stage(options, env=env, monitor=monitor)
         identification, agreement = identification_results(options, open_loop)
-        identified = identification.models.get('step') or identification.models['frequency']
         print(f'  identified: {identification.summary()}', flush=True)
         print('Q10-Q12, Q14-Q17 design', flush=True)
-        design = design_tool.design_controllers(model=identified,
-                                                sample_time=1.0 / options.rate_hz)
+        design = design_tool.design_controllers(model=design_model(identification.models),
+                                                sample_time=1.0 / options.rate_hz,
+                                                loop_delay=loop_delay(options))
         design_tool.write_design(design, output=out / 'gains')
         velocity_file = out / 'gains' / 'velocity_controller.yaml'
         position_file = out / 'gains' / 'position_controller.yaml'
@@ -227,7 +246,8 @@ def run_lab(options: LabOptions, *, env: dict, domain: int) -> Path:
 
 
 def closed_loop_comparison(*, design, runs: dict[str, Path]) -> dict[str, Any]:
-    """Rig (bag) versus simulation (design tool, identified model) for each closed loop."""
+    """Rig (bag) versus simulation (design tool, identified model with the loop's dead
+    time) for each closed loop."""
     from pms_controllers import design as design_tool
 
     cases = {
@@ -250,7 +270,8 @@ def closed_loop_comparison(*, design, runs: dict[str, Path]) -> dict[str, Any]:
         # the simulation runs on the nominal sample grid (stamps carry float rounding)
         grid = np.arange(t.size) * float(np.median(np.diff(t)))
         simulated = design_tool.simulate_linear(model=design.model, gains=gains, loop=loop,
-                                                t=grid, setpoint=setpoint)
+                                                t=grid, setpoint=setpoint,
+                                                dead_time=design.velocity_pi.dead_time)
         entry = {'loop': loop, 't': t, 'setpoint': setpoint, 'rig': y,
                  'rig_voltage': data['voltage'], 'simulation': simulated.output,
                  'simulation_voltage': simulated.voltage,
