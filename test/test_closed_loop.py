@@ -34,6 +34,7 @@ from pms_sim.first_order import FirstOrderModel, save_model
 from pms_sim.parameters import preset
 from pms_sim.simulator import MotorSimulator
 
+from emulator_process import Emulator
 from ros_helpers import (RECORDING_QOS, CommandRelay, Listener, TopicRecorder,
                          get_parameter, set_parameters)
 
@@ -66,11 +67,11 @@ POSITION_STEP = 3.0  # [rad]: keeps Kp r within the 2.5 V clamp for both positio
 COLUMN = {name: index for index, name in enumerate(STATE_FIELDS)}
 
 
-def run_design(directory, model):
+def run_design(directory, model, *args):
     """Run the installed design CLI on ``model``; return (directory, design.yaml numbers)."""
     model_file = save_model(model, directory / 'model.yaml')
     subprocess.run([str(executable_path('pms_controllers', 'design')), '--model',
-                    str(model_file), '--output', str(directory)], check=True,
+                    str(model_file), '--output', str(directory), *args], check=True,
                    capture_output=True, text=True)
     return directory, yaml.safe_load((directory / 'design.yaml').read_text())
 
@@ -321,3 +322,82 @@ def test_killed_controller_trips_the_driver_watchdog(design, launch, ros_node):
     first_zero = data[(data[:, 0] > last_commanded) & (data[:, 3] == 0.0)][0, 0]
     assert first_zero - last_commanded <= command_timeout + DT + 1e-9
     run.stop()
+
+
+# ---- realtime: the sim backend and the serial bridge (emulator on a pty) -----------------
+REALTIME_RATE = 500.0  # Hz: what the serial bridge runs at in the lab test
+
+
+@pytest.fixture(scope='module')
+def realtime_design(tmp_path_factory):
+    """Design for a realtime loop at REALTIME_RATE: MODEL with the Table-1 plant's lag
+    beyond the dominant pole as its delay (the residence time a1/a0 minus tau, 1.16 ms),
+    and the loop's hold and computation delay (half a period plus a period) as the CLI's
+    ``--loop-delay``, as the lab designs for realtime."""
+    _, a1, a0 = motor_model.transfer_function().den[0][0]
+    model = FirstOrderModel(k=MODEL.k, tau=MODEL.tau, delay=a1 / a0 - MODEL.tau,
+                            method='dominant_pole + lag as delay')
+    return run_design(tmp_path_factory.mktemp('realtime_design'), model,
+                      '--loop-delay', str(1.5 / REALTIME_RATE))
+
+
+@pytest.mark.parametrize('backend', ['sim', 'serial'])
+def test_realtime_velocity_step_meets_the_pi_specification(backend, design, realtime_design,
+                                                           launch, ros_node, tmp_path):
+    """The velocity PI step in realtime, on the simulated motor and through the serial
+    bridge: within the PI specification on both, with the design for the loop's dead time
+    (the delay-free design, wn tau = 2, overshoots by some 20 % here).
+
+    The controller first regulates 0 rad/s; the step is a change of its ``setpoint``
+    parameter once ~/state shows it answering, so the step is not also the start-up of the
+    controller process (its first answers are late). Metrics from the sample before the
+    first ~/state row with the new setpoint.
+    """
+    directory, numbers = realtime_design
+    assert numbers['velocity_pi']['speed_ratio'] < design[1]['velocity_pi']['speed_ratio']
+    params = {'time_mode': 'realtime', 'rate_hz': REALTIME_RATE, 'preset': 'virtual_pms',
+              'seed': 3}
+    emulator = None
+    if backend == 'serial':
+        emulator = Emulator(tmp_path, '--preset', 'virtual_pms', '--seed', '3')
+        params.update({'backend': 'serial', 'serial.port': str(emulator.link)})
+    samples = int(0.6 * REALTIME_RATE)
+    try:
+        listener = Listener(ros_node, qos=RECORDING_QOS)
+        states = TopicRecorder(ros_node, Float64MultiArray, '/velocity_controller/state',
+                               RECORDING_QOS, convert=lambda msg: np.array(msg.data))
+        launch('pms_driver', 'driver', params=params)
+        launch('pms_controllers', 'velocity_controller',
+               params={'sample_period': 1.0 / REALTIME_RATE, 'setpoint': 0.0},
+               param_files=[gains_file(directory, 'velocity')])
+        states.wait_for(int(0.2 * REALTIME_RATE))
+        listener.wait_for(1)
+        result, = set_parameters(ros_node, 'velocity_controller', setpoint=VELOCITY_STEP)
+        assert result.successful
+
+        def step_stamp():
+            stepped = [row[COLUMN['stamp']] for row in states.values
+                       if row[COLUMN['setpoint']] == VELOCITY_STEP]
+            return stepped[0] if stepped else None
+
+        ros_node.spin_until(lambda: step_stamp() is not None
+                            and listener.samples[-1][0] >= step_stamp(),
+                            message='the setpoint step')
+        stamps = np.array(listener.samples)[:, 0]
+        first = int(np.searchsorted(stamps, step_stamp()))
+        ros_node.spin_until(lambda: len(listener.samples) > first + samples,
+                            message=f'{samples} samples of the controlled step')
+    finally:
+        if emulator is not None:
+            emulator.stop()
+    data = np.array(listener.samples)[first:first + samples]
+    assert data[0, 0] == step_stamp()
+    # two ripple periods: five samples at 500 Hz
+    rig = measured_step_metrics(data[:, 0], data[:, 2], window=2.0 * TACH_WINDOW)
+    pi = numbers['velocity_pi']
+    print_table(f'velocity PI step {VELOCITY_STEP:.4g} rad/s, {backend} realtime '
+                f'{REALTIME_RATE:g} Hz (wn tau {pi["speed_ratio"]:.3g})',
+                [('design (linear)', pi['metrics'][f'b={pi["setpoint_weight"]:.3g}']),
+                 (f'rig ({backend}, realtime)', rig)])
+    assert rig['Overshoot'] < pi['max_overshoot']
+    assert rig['SettlingTime'] < pi['max_settling_time']

@@ -30,8 +30,11 @@ from pms_ident.identifier_node import MODEL_QOS
 from pms_ident.segments import SEGMENTS_TOPIC, decode_mark
 from pms_sim.first_order import load_model
 
+from emulator_process import Emulator
+
 K_TABLE_1 = 168.29              # rad/s per V
 TAU_RANGE = (10.0e-3, 11.7e-3)  # s
+TAU_DOMINANT = 10.17e-3        # s, the dominant pole (SPEC section 1)
 RATE = 1000.0                   # Hz
 LAB_PROGRAM = Path(get_package_share_directory('pms_ident')) / 'config' / 'lab_experiments.yaml'
 #: A listener must not lose a sample while the test is busy: as deep as the identifier's.
@@ -213,3 +216,37 @@ def test_a_bad_program_stops_the_experiment_with_one_line(launch, params, words)
     assert process.wait(timeout=30.0) == 1
     text = process.log_path.read_text()
     assert words in text and 'Traceback' not in text
+
+
+def test_identification_through_the_serial_bridge_finds_the_emulated_motor(
+        launch, ros_node, tmp_path):
+    """Experiment and identifier in realtime against the serial backend at 500 Hz, the
+    bridge emulated on a pty with the ideal plant: every method finds k and the dominant
+    time constant of Table 1 within 2 % (the fitted delays take the electrical pole and the
+    realtime latency)."""
+    emulator = Emulator(tmp_path, '--preset', 'ideal')
+    try:
+        listener = Listener(ros_node)
+        output = tmp_path / 'identifier'
+        launch('pms_ident', 'identifier', params={'output_dir': str(output),
+                                                  'write_figures': False})
+        launch('pms_driver', 'driver', params={
+            'backend': 'serial', 'serial.port': str(emulator.link), 'rate_hz': 500.0})
+        experiment = {'program_file': str(LAB_PROGRAM), 'sine.start_frequency': 20.0}
+        process = launch('pms_ident', 'experiment', params=experiment)
+        ros_node.spin_until(lambda: process.poll() is not None, timeout=120.0,
+                            message='the experiment to finish')
+        assert process.poll() == 0, process.log_path.read_text()[-2000:]
+        program = Program.from_parameters({**load_program(LAB_PROGRAM).to_parameters(),
+                                           'sine.start_frequency': 20.0})
+        listener.wait_for_the_end(program)
+        # the identifier has seen every sample the listener has (and those before it joined)
+        client = ros_node.node.create_client(Trigger, '/identifier/identify')
+        response = ros_node.call(client, Trigger.Request(), timeout=60.0)
+    finally:
+        emulator.stop()
+    assert response.success, response.message
+    print(f'\nserial bridge, 500 Hz realtime, ideal plant: {response.message}')
+    for method, model in models(output).items():
+        assert model.k == pytest.approx(K_TABLE_1, rel=0.02), method
+        assert model.tau == pytest.approx(TAU_DOMINANT, rel=0.02), method

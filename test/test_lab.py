@@ -83,8 +83,14 @@ def test_results_agree_with_the_report_and_the_bags(quick_lab):
     # virtual PMS: k within 5 % of Table 1 (tach gain error +2 %, friction, saturation)
     assert 0.95 * 168.28 < step['k'] < 1.05 * 168.28
     assert 0.009 < step['tau'] < 0.012
-    assert results['Q16']['p'] == pytest.approx(1 / (4 * 0.5912 ** 2 * step['tau'] * step['k']),
-                                                rel=0.01)
+    # the design: the step fit with its dead time, plus the hold's half period (lockstep)
+    fitted = models['step_nonlinear']
+    design_tau = fitted['tau'] + fitted['delay'] + 0.5 / results['run']['rate_hz']
+    assert results['Q15']['design_tau'] == pytest.approx(design_tau, rel=1e-9)
+    assert results['Q16']['p'] == pytest.approx(
+        1 / (4 * 0.5912 ** 2 * design_tau * fitted['k']), rel=1e-3)
+    assert results['Q12']['speed_ratio'] <= results['Q12']['requested_speed_ratio']
+    assert results['Q12']['phase_margin_after_delay'] >= 65.0 - 1e-6
 
 
 def test_interrupted_lab_stops_every_process(tmp_path):
