@@ -184,11 +184,10 @@ def design_model(models: dict[str, Any]):
 
 
 def loop_delay(options: LabOptions) -> float:
-    """The loop's dead time beyond the plant model [s]: the hold's half period, plus in
-    realtime up to a whole period of computation and transport (the controller answers
-    after the sample, and the command acts from its arrival)."""
-    period = 1.0 / options.rate_hz
-    return period / 2.0 + (0.0 if options.lockstep else period)
+    """The loop's dead time beyond the identified model [s]: the hold's half period. The
+    computation and transport delay of a realtime loop is in the model's fitted delay
+    already: the experiment answered each sample by the same path as the controller."""
+    return 0.5 / options.rate_hz
 
 
 # ---- the run -----------------------------------------------------------------------------
