@@ -16,8 +16,11 @@ published, and the command stays; any other device error is a fault: 0 V, the co
 forgotten until a new one, reconnection left to the backend.
 ``lockstep`` (sim only): publish sample k and /clock, wait for the command answering it
 (or ``lockstep_timeout`` of wall time), integrate one period, repeat; runs as fast as the
-answering node. It starts once ``voltage_command`` has a publisher and ``joint_states``
-has ``lockstep_subscribers`` subscribers, so every node sees sample 0. Stamps are sample
+answering node. It starts ``lockstep_start_grace`` after ``voltage_command`` has a
+publisher and ``joint_states`` has ``lockstep_subscribers`` subscribers, so every node sees
+sample 0 (discovery is asymmetric: a reader this writer has matched may not have matched
+the writer yet, and drops what it is sent until it has; on a loaded 2-core machine that
+took tens of milliseconds, so the grace is a margin, not a handshake). Stamps are sample
 time from 0 s; nodes with ``use_sim_time`` follow /clock.
 """
 
@@ -62,6 +65,9 @@ DRIVER_PARAMS = (
           'stepping without one [s]', limits=(0.001, 60.0)),
     Param('lockstep_subscribers', 1, 'lockstep: joint_states subscribers to wait for '
           'before sample 0 [1]', limits=(0, 100), read_only=True),
+    Param('lockstep_start_grace', 0.2, 'lockstep: wall time to wait, once every endpoint is '
+          'matched here, before sample 0, for the other side of discovery [s]',
+          limits=(0.0, 10.0), read_only=True),
     Param('preset', 'virtual_pms', 'sim: simulator preset (ideal = Table 1 exactly)',
           choices=tuple(sorted(PRESETS)), read_only=True),
     Param('seed', 0, 'sim: tachometer noise seed [1]', limits=(0, 2**31 - 1), read_only=True),
@@ -201,7 +207,7 @@ class DriverNode(Node):
             self._clock_pub = self.create_publisher(Clock, '/clock', interface.CLOCK_QOS)
             self._awaiting = False
             self._started = False
-            self._ready_ticks = 0
+            self._ready_since: float | None = None
             self._wait_timer = self.create_timer(values['lockstep_timeout'], self._on_wait_timeout)
             self._start_timer = self.create_timer(0.01, self._try_start_lockstep)
             self.get_logger().info(
@@ -305,13 +311,12 @@ class DriverNode(Node):
         wanted = self._params['lockstep_subscribers']
         if (self._started or self._sample_pub.get_subscription_count() < wanted
                 or self.count_publishers(interface.VOLTAGE_COMMAND) < 1):
-            self._ready_ticks = 0
+            self._ready_since = None
             return
-        # discovery is asymmetric: the writer may see a reader before the reader has
-        # matched the writer, and a volatile sample 0 sent then is lost to it. Start on
-        # the second check that finds everyone (one start-timer period of grace).
-        self._ready_ticks += 1
-        if self._ready_ticks < 2:
+        now = time.monotonic()
+        if self._ready_since is None:
+            self._ready_since = now
+        if now - self._ready_since < self._params['lockstep_start_grace']:
             return
         # the EventsExecutor may still deliver queued ticks of a destroyed timer
         self._started = True
@@ -430,7 +435,7 @@ class DriverNode(Node):
         counters = getattr(self._backend, 'counters', None)
         if counters is not None:
             values.update({f'device_{key}': value for key, value in counters().items()})
-        status = DiagnosticStatus(level=level, name='pms_driver: motor', message=message,
+        status = DiagnosticStatus(level=level, name=interface.DIAGNOSTIC_NAME, message=message,
                                   hardware_id=f'pms-{self._params["backend"]}',
                                   values=[KeyValue(key=k, value=str(v))
                                           for k, v in values.items()])

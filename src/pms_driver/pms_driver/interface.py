@@ -25,7 +25,8 @@ from sensor_msgs.msg import JointState
 from pms_sim.simulator import Sample
 
 __all__ = ['JOINT_NAME', 'JOINT_STATES', 'VOLTAGE_COMMAND', 'VELOCITY_SETPOINT',
-           'POSITION_SETPOINT', 'SAMPLE_QOS', 'LATEST_SAMPLE_QOS', 'COMMAND_QOS', 'CLOCK_QOS',
+           'POSITION_SETPOINT', 'DIAGNOSTIC_NAME', 'SAMPLE_QOS', 'LATEST_SAMPLE_QOS',
+           'COMMAND_QOS', 'CLOCK_QOS',
            'joint_state_message', 'read_joint_state', 'time_message']
 
 JOINT_NAME = 'pms_motor'
@@ -33,6 +34,8 @@ JOINT_STATES = 'joint_states'
 VOLTAGE_COMMAND = 'voltage_command'
 VELOCITY_SETPOINT = 'velocity_setpoint'
 POSITION_SETPOINT = 'position_setpoint'
+#: name of the driver's DiagnosticStatus on /diagnostics (values: samples, commands, faults...)
+DIAGNOSTIC_NAME = 'pms_driver: motor'
 
 SAMPLE_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
                         history=HistoryPolicy.KEEP_LAST)
