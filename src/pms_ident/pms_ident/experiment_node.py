@@ -125,6 +125,12 @@ class ExperimentNode(Node):
     def _on_sample(self, msg: JointState) -> None:
         if self.exit_code is not None:
             return
+        if self._runner.start_time is None and self._command_pub.get_subscription_count() == 0:
+            # nobody takes the program's output yet (discovery can take seconds on a busy
+            # machine): starting now would run part of the program into the void
+            self.get_logger().info(f'waiting for a subscriber of {self._command_pub.topic_name}',
+                                   once=True)
+            return
         stamp = msg.header.stamp
         step = self._runner.advance((stamp.sec * 1_000_000_000 + stamp.nanosec) * 1e-9)
         self._publish_marks(step.marks)

@@ -111,11 +111,13 @@ class Monitor:
 
     def __init__(self, domain: int) -> None:
         import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.executors import SingleThreadedExecutor
         from sensor_msgs.msg import JointState
 
         from pms_driver import interface
 
+        self._driver_status = interface.DIAGNOSTIC_NAME
         self.context = rclpy.context.Context()
         rclpy.init(context=self.context, domain_id=domain)
         self.node = rclpy.create_node('lab_monitor', context=self.context)
@@ -124,6 +126,8 @@ class Monitor:
         self.restart()
         self.node.create_subscription(JointState, interface.JOINT_STATES, self._on_sample,
                                       interface.SAMPLE_QOS)
+        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics,
+                                      10)
 
     def _on_sample(self, msg) -> None:
         stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
@@ -134,10 +138,17 @@ class Monitor:
         self.last_stamp = stamp
         self.samples += 1
 
+    def _on_diagnostics(self, msg) -> None:
+        for status in msg.status:
+            if status.name == self._driver_status:
+                values = {item.key: item.value for item in status.values}
+                self.driver_commands = int(values.get('commands', 0))
+
     def restart(self) -> None:
-        """Forget the previous stage's samples."""
+        """Forget the previous stage's samples and driver counts."""
         self.first_stamp, self.first_active_stamp = None, None
         self.last_stamp, self.samples = 0.0, 0
+        self.driver_commands = 0
 
     @property
     def elapsed(self) -> float:
@@ -157,6 +168,15 @@ class Monitor:
                       for info in self.node.get_subscriptions_info_by_topic(topic)):
             if time.monotonic() > deadline:
                 raise LabError(f'{node_name} did not subscribe {topic} within {timeout:g} s')
+            self.spin_once()
+
+    def wait_for_driver_commands(self, *, timeout: float = 30.0) -> None:
+        """Wait until the driver's /diagnostics count a received voltage_command: the link
+        from a controller to the driver is up (its discovery can take seconds)."""
+        deadline = time.monotonic() + timeout
+        while not self.driver_commands:
+            if time.monotonic() > deadline:
+                raise LabError(f'the driver received no voltage_command within {timeout:g} s')
             self.spin_once()
 
     def spin_once(self, timeout: float = 0.05) -> None:
@@ -218,7 +238,9 @@ class Stage:
         In lockstep the driver waits for every joint_states reader (the observers, the
         actors and the monitor), so the order does not matter. In realtime the driver runs
         first, each observer is waited for until it reads joint_states, and only then do
-        the actors start, so the bag holds the whole experiment.
+        the actors start in order, so the bag holds the whole experiment: a controller is
+        waited for until the driver counts its commands, before the experiment (which waits
+        by itself for a reader of what it drives) starts.
         """
         readers = len(observers) + len(actors) + 1
         driver = ('pms_driver', 'driver',
@@ -234,10 +256,12 @@ class Stage:
         for package, executable, kwargs in observers:
             self.start(package, executable, **kwargs)
             monitor.wait_for_reader('/joint_states', executable)
-        started = [self.start(package, executable, **kwargs)
-                   for package, executable, kwargs in actors]
-        for _, executable, _ in actors:
+        started = []
+        for package, executable, kwargs in actors:
+            started.append(self.start(package, executable, **kwargs))
             monitor.wait_for_reader('/joint_states', executable)
+            if executable.endswith('_controller'):
+                monitor.wait_for_driver_commands()
         monitor.restart()  # the experiment begins now, not when the driver did
         return started
 
