@@ -18,7 +18,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
-from std_msgs.msg import String
+from std_msgs.msg import Float64, String
 from std_srvs.srv import Trigger
 
 from pms_driver import interface
@@ -29,6 +29,7 @@ from pms_ident.experiment_node import EXIT_INTERRUPTED, SEGMENTS_QOS
 from pms_ident.identifier_node import MODEL_QOS
 from pms_ident.segments import SEGMENTS_TOPIC, decode_mark
 from pms_sim.first_order import load_model
+from pms_sim.simulator import Sample
 
 from emulator_process import Emulator
 
@@ -254,3 +255,32 @@ def test_identification_through_the_serial_bridge_finds_the_emulated_motor(
         assert found[method].tau == pytest.approx(TAU_DOMINANT, rel=0.02), method
     # the Bode fit's tau varies more in realtime (10.16-10.41 ms seen): the lockstep range
     assert TAU_RANGE[0] < found['frequency'].tau < TAU_RANGE[1]
+
+
+def test_the_program_waits_for_a_reader_of_what_it_drives(launch, ros_node):
+    """No program runs into the void: until something subscribes the experiment's target
+    (here velocity_setpoint, no controller yet) samples are not answered and no segment
+    starts; the program starts at a sample after the reader appeared."""
+    node = ros_node.node
+    marks = []
+    node.create_subscription(String, SEGMENTS_TOPIC, marks.append, SEGMENTS_QOS)
+    samples = node.create_publisher(JointState, interface.JOINT_STATES, interface.SAMPLE_QOS)
+    stamps = []
+
+    def publish_sample():
+        stamps.append(len(stamps) * 2_000_000)  # 500 Hz sample instants [ns]
+        samples.publish(interface.joint_state_message(
+            Sample(stamps[-1] * 1e-9, 0.0, 0.0, 0.0), stamp_ns=stamps[-1]))
+
+    process = launch('pms_ident', 'experiment', params={
+        'target': interface.VELOCITY_SETPOINT, 'sequence': ['step'],
+        'step.amplitudes': [10.0], 'step.both_signs': False})
+    node.create_timer(0.002, publish_sample)
+    ros_node.spin_until(lambda: 'waiting for a subscriber of /velocity_setpoint'
+                        in process.log_path.read_text(), message='the experiment waiting')
+    unanswered = stamps[-1]
+    node.create_subscription(Float64, interface.VELOCITY_SETPOINT, lambda msg: None,
+                             interface.COMMAND_QOS)
+    ros_node.spin_until(lambda: marks, message='the first segment mark')
+    first = decode_mark(marks[0].data)
+    assert first.event == 'start' and first.segment.start > unanswered * 1e-9

@@ -16,6 +16,8 @@ from pms_driver.processes import executable_path
 from pms_ident import pipeline
 from pms_ident.identify_cli import read_recording
 
+from emulator_process import Emulator
+
 QUESTIONS = [f'Q{n}' for n in range(1, 19)]
 
 
@@ -116,27 +118,22 @@ def test_interrupted_lab_stops_every_process(tmp_path):
 def test_lab_runs_against_the_serial_bridge_emulator(tmp_path):
     """The same lab on the serial backend (realtime), the bridge emulated on a pty."""
     env = {**os.environ, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
-    link = tmp_path / 'bridge'
-    emulator = subprocess.Popen([str(executable_path('pms_driver', 'serial_emulator')),
-                                 '--link', str(link)], stdout=subprocess.PIPE, text=True,
-                                start_new_session=True)
+    emulator = Emulator(tmp_path)
     lab = None
     try:
-        assert emulator.stdout.readline().startswith('serial_emulator: listening on')
-        assert 'link' in emulator.stdout.readline()
-        lab = run_lab(['--quick', '--backend', 'serial', '--serial-port', str(link),
+        lab = run_lab(['--quick', '--backend', 'serial', '--serial-port', str(emulator.link),
                        '--rate', '500', '--output', str(tmp_path / 'report')],
                       env=env, cwd=tmp_path)
         output = lab.communicate(timeout=600)[0]
     finally:
-        for process in (lab, emulator):
-            if process is not None and process.poll() is None:
-                process.send_signal(signal.SIGINT)
-                try:
-                    process.wait(timeout=20)
-                except subprocess.TimeoutExpired:
-                    os.killpg(process.pid, signal.SIGKILL)
-                    process.wait()
+        if lab is not None and lab.poll() is None:
+            lab.send_signal(signal.SIGINT)
+            try:
+                lab.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                os.killpg(lab.pid, signal.SIGKILL)
+                lab.wait()
+        emulator.stop()
     assert lab.returncode == 0, output
     assert_no_survivors(lab)
     results = json.loads((tmp_path / 'report' / 'results.json').read_text())
