@@ -190,10 +190,14 @@ def test_an_interrupted_experiment_closes_its_segment_and_leaves_zero_volts(laun
         'time_mode': 'lockstep', 'preset': 'ideal', 'rate_hz': RATE, 'command_timeout': 10.0,
         'lockstep_subscribers': 2, 'lockstep_timeout': 0.02})
     # two samples at 1 V: the second is the answer to a sample after the step began, so
-    # the experiment has seen the segment running (an end mark needs a sample after start)
+    # the experiment has seen the segment running (an end mark needs a sample after start);
+    # and the step's start mark here: the marks reader has matched the experiment's writer,
+    # which is gone (with its transient-local history) once the experiment has exited
     ros_node.spin_until(lambda: len(listener.samples) > 100
-                        and [m.effort[0] for m in listener.samples[-2:]] == [1.0, 1.0],
-                        message='the 1 V step')
+                        and [m.effort[0] for m in listener.samples[-2:]] == [1.0, 1.0]
+                        and any(m.event == 'start' and m.segment.index == 1
+                                for m in listener.decoded_marks()),
+                        message='the 1 V step and its start mark')
     process.process.send_signal(signal.SIGINT)
     assert process.wait(timeout=30.0) == EXIT_INTERRUPTED
     count = len(listener.samples)
@@ -260,17 +264,18 @@ def test_identification_through_the_serial_bridge_finds_the_emulated_motor(
 def test_the_program_waits_for_a_reader_of_what_it_drives(launch, ros_node):
     """No program runs into the void: until something subscribes the experiment's target
     (here velocity_setpoint, no controller yet) samples are not answered and no segment
-    starts; the program starts at a sample after the reader appeared."""
+    starts; once a reader appears the program starts from its first segment."""
     node = ros_node.node
     marks = []
     node.create_subscription(String, SEGMENTS_TOPIC, marks.append, SEGMENTS_QOS)
     samples = node.create_publisher(JointState, interface.JOINT_STATES, interface.SAMPLE_QOS)
-    stamps = []
+    count = [0]
 
     def publish_sample():
-        stamps.append(len(stamps) * 2_000_000)  # 500 Hz sample instants [ns]
+        stamp_ns = count[0] * 2_000_000  # 500 Hz sample instants
+        count[0] += 1
         samples.publish(interface.joint_state_message(
-            Sample(stamps[-1] * 1e-9, 0.0, 0.0, 0.0), stamp_ns=stamps[-1]))
+            Sample(stamp_ns * 1e-9, 0.0, 0.0, 0.0), stamp_ns=stamp_ns))
 
     process = launch('pms_ident', 'experiment', params={
         'target': interface.VELOCITY_SETPOINT, 'sequence': ['step'],
@@ -278,9 +283,10 @@ def test_the_program_waits_for_a_reader_of_what_it_drives(launch, ros_node):
     node.create_timer(0.002, publish_sample)
     ros_node.spin_until(lambda: 'waiting for a subscriber of /velocity_setpoint'
                         in process.log_path.read_text(), message='the experiment waiting')
-    unanswered = stamps[-1]
+    # this probe is the only possible reader: nothing can have started yet
+    assert not marks
     node.create_subscription(Float64, interface.VELOCITY_SETPOINT, lambda msg: None,
                              interface.COMMAND_QOS)
     ros_node.spin_until(lambda: marks, message='the first segment mark')
     first = decode_mark(marks[0].data)
-    assert first.event == 'start' and first.segment.start > unanswered * 1e-9
+    assert first.event == 'start' and first.segment.index == 0

@@ -186,7 +186,7 @@ def closed_loop(*, model: FirstOrderModel, gains: PidGains, loop: str = 'velocit
             loop == 'velocity' or gains.derivative_setpoint_weight > 0.0):
         raise DesignError('a linear model of this D term needs '
                           'derivative_filter_time_constant > 0 (a pure derivative)')
-    _check_delay(dead_time)
+    _check_delay(dead_time, 'dead_time')
     y = 'w' if loop == 'velocity' else 'theta'
     plant = model.transfer_function()
     if dead_time > 0.0:
@@ -651,9 +651,9 @@ def _complex_list(values: np.ndarray) -> list[list[float]]:
     return [[float(value.real), float(value.imag)] for value in np.asarray(values, complex)]
 
 
-def _check_delay(loop_delay: float) -> None:
-    if not (math.isfinite(loop_delay) and loop_delay >= 0.0):
-        raise DesignError(f'loop_delay must be finite and >= 0 [s], got {loop_delay!r}')
+def _check_delay(value: float, name: str = 'loop_delay') -> None:
+    if not (math.isfinite(value) and value >= 0.0):
+        raise DesignError(f'{name} must be finite and >= 0 [s], got {value!r}')
 
 
 def _check_model(model: FirstOrderModel) -> None:
@@ -753,7 +753,7 @@ def design_velocity_pi(*, model: FirstOrderModel, speed_ratio: float = 2.0,
     moderate; speed_ratio = 1 is the classic cancellation of the plant pole. The model
     neglects the loop's dead time (model delay + ``loop_delay``): where it would leave less
     than ``min_phase_margin`` at the crossover, the speed ratio is lowered until it leaves
-    exactly that (a realtime loop at 500 Hz has some 4.5 ms, which takes 2 down to 1).
+    exactly that (a realtime loop at 500 Hz has some 4 ms, which takes 2 down to about 1).
 
     Parameters
     ----------

@@ -347,3 +347,5 @@ def test_bad_loop_delay_is_refused(bad):
     for design_function in (design_velocity_pi, design_position):
         with pytest.raises(DesignError, match='loop_delay'):
             design_function(model=MODEL, loop_delay=bad)
+    with pytest.raises(DesignError, match='dead_time'):
+        closed_loop(model=MODEL, gains=PidGains(p=0.01), dead_time=bad)
