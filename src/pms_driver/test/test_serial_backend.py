@@ -228,7 +228,10 @@ def test_reset_zeroes_the_encoder_and_the_time(emulator, backends):
     assert samples[-1].position > 1.0
     zero = backend.reset()
     assert zero.time == 0.0 and zero.position == 0.0 and zero.voltage == 0.0
-    assert 0.0 < backend.sample().time < 1.0
+    # the bridge clock ticks in plant steps: a sample within the same step has time 0 too
+    after, _ = tick(backend, seconds=3 * PERIOD)
+    times = [sample.time for sample in after]
+    assert times == sorted(times) and 0.0 < times[-1] < 1.0
 
 
 def test_no_bridge_on_the_port_is_unavailable(tmp_path):
