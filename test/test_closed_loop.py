@@ -17,12 +17,13 @@ clamp) on the first-order model and on the full Table-1 model; run with ``-s`` t
 
 import math
 import subprocess
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Float64, Float64MultiArray
 
 from pms_controllers.controller_node import STATE_FIELDS
 from pms_controllers.design import FirstOrderPlant, measured_step_metrics, simulate_discrete
@@ -348,10 +349,14 @@ def test_realtime_velocity_step_meets_the_pi_specification(backend, design, real
     bridge: within the PI specification on both, with the design for the loop's dead time
     (the delay-free design, wn tau = 2, overshoots by some 20 % here).
 
-    The controller first regulates 0 rad/s; the step is a change of its ``setpoint``
-    parameter once ~/state shows it answering, so the step is not also the start-up of the
-    controller process (its first answers are late). Metrics from the sample before the
-    first ~/state row with the new setpoint.
+    The controller first regulates 0 rad/s; the step is a message on velocity_setpoint once
+    ~/state shows it answering, so the step is not also the start-up of the controller
+    process (its first answers are late). A topic, as the lab steps, not the ``setpoint``
+    parameter: a set_parameters call creates a service client, whose discovery in every
+    process delayed the driver's samples just at the step (intervals of 3.4-5.7 ms), and
+    the integral charged the new error over them: 3.1-10 % overshoot in 4 of 28 runs on
+    the serial backend. Metrics from the sample before the first ~/state row with the new
+    setpoint.
     """
     directory, numbers = realtime_design
     assert numbers['velocity_pi']['speed_ratio'] < design[1]['velocity_pi']['speed_ratio']
@@ -366,23 +371,33 @@ def test_realtime_velocity_step_meets_the_pi_specification(backend, design, real
         listener = Listener(ros_node, qos=RECORDING_QOS)
         states = TopicRecorder(ros_node, Float64MultiArray, '/velocity_controller/state',
                                RECORDING_QOS, convert=lambda msg: np.array(msg.data))
+        setpoint = ros_node.node.create_publisher(Float64, interface.VELOCITY_SETPOINT,
+                                                  interface.COMMAND_QOS)
         launch('pms_driver', 'driver', params=params)
         launch('pms_controllers', 'velocity_controller',
                params={'sample_period': 1.0 / REALTIME_RATE, 'setpoint': 0.0},
                param_files=[gains_file(directory, 'velocity')])
         states.wait_for(int(0.2 * REALTIME_RATE))
         listener.wait_for(1)
-        result, = set_parameters(ros_node, 'velocity_controller', setpoint=VELOCITY_STEP)
-        assert result.successful
 
         def step_stamp():
             stepped = [row[COLUMN['stamp']] for row in states.values
                        if row[COLUMN['setpoint']] == VELOCITY_STEP]
             return stepped[0] if stepped else None
 
-        ros_node.spin_until(lambda: step_stamp() is not None
-                            and listener.samples[-1][0] >= step_stamp(),
-                            message='the setpoint step')
+        published = [-math.inf]
+
+        def stepped():
+            """Publish the step, again every 0.2 s (a reader may match late) until the
+            controller shows it; true once the sample that answers it is recorded."""
+            if step_stamp() is None:
+                if time.monotonic() - published[0] > 0.2:
+                    setpoint.publish(Float64(data=VELOCITY_STEP))
+                    published[0] = time.monotonic()
+                return False
+            return listener.samples[-1][0] >= step_stamp()
+
+        ros_node.spin_until(stepped, message='the setpoint step')
         stamps = np.array(listener.samples)[:, 0]
         first = int(np.searchsorted(stamps, step_stamp()))
         ros_node.spin_until(lambda: len(listener.samples) > first + samples,
