@@ -264,7 +264,8 @@ def test_identification_through_the_serial_bridge_finds_the_emulated_motor(
 def test_the_program_waits_for_a_reader_of_what_it_drives(launch, ros_node):
     """No program runs into the void: until something subscribes the experiment's target
     (here velocity_setpoint, no controller yet) samples are not answered and no segment
-    starts; once a reader appears the program starts from its first segment."""
+    starts; once a reader appears and has acknowledged the program's first value, the
+    program starts from its first segment."""
     node = ros_node.node
     marks = []
     node.create_subscription(String, SEGMENTS_TOPIC, marks.append, SEGMENTS_QOS)
@@ -278,15 +279,20 @@ def test_the_program_waits_for_a_reader_of_what_it_drives(launch, ros_node):
             Sample(stamp_ns * 1e-9, 0.0, 0.0, 0.0), stamp_ns=stamp_ns))
 
     process = launch('pms_ident', 'experiment', params={
-        'target': interface.VELOCITY_SETPOINT, 'sequence': ['step'],
+        'target': interface.VELOCITY_SETPOINT, 'sequence': ['step'], 'initial_rest': 0.0,
         'step.amplitudes': [10.0], 'step.both_signs': False})
     node.create_timer(0.002, publish_sample)
     ros_node.spin_until(lambda: 'waiting for a subscriber of /velocity_setpoint'
                         in process.log_path.read_text(), message='the experiment waiting')
     # this probe is the only possible reader: nothing can have started yet
     assert not marks
-    node.create_subscription(Float64, interface.VELOCITY_SETPOINT, lambda msg: None,
-                             interface.COMMAND_QOS)
+    received = []
+    node.create_subscription(Float64, interface.VELOCITY_SETPOINT,
+                             lambda msg: received.append(msg.data), interface.COMMAND_QOS)
     ros_node.spin_until(lambda: marks, message='the first segment mark')
     first = decode_mark(marks[0].data)
     assert first.event == 'start' and first.segment.index == 0
+    assert 'every reader of /velocity_setpoint has the first value: starting' in (
+        process.log_path.read_text())
+    ros_node.spin_until(lambda: received, message='the first setpoint')
+    assert received[0] == 10.0  # the step's value from the first message on

@@ -632,6 +632,12 @@ class ProgramRunner:
         return self._start_time
 
     @property
+    def first_command(self) -> float:
+        """The command the program starts with (that of its first sample) [target unit]."""
+        part = self._parts[0]
+        return part.command(0.0, segment=part.segment(index=0, start=0.0))
+
+    @property
     def done(self) -> bool:
         """Whether the program has finished."""
         return self._done

@@ -5,7 +5,13 @@ Subscribes ``joint_states`` and answers *every* sample with one ``voltage_comman
 ``position_setpoint`` [rad], where the program's amplitudes are in that unit) computed from
 the sample's stamp by :class:`pms_ident.excitation.ProgramRunner`, so it runs unchanged
 against a realtime driver and a lockstep one (which waits for exactly one answer per
-sample), and under ``use_sim_time``. Times count from the first sample received. Publishes
+sample), and under ``use_sim_time``. Times count from the first sample of the program.
+The program starts once every reader of the target has it: until the target has a
+subscriber nothing is answered; then each sample is answered with the program's first
+value until every (reliable) reader has acknowledged one (``wait_for_all_acked``). A
+reader the experiment has matched may not have matched the experiment yet and drops what
+it is sent (asymmetric discovery; it cost a realtime lab's sine its first 90 ms); an
+acknowledgement proves the match. Publishes
 the segment marks on ``experiment/segments`` (:mod:`pms_ident.segments`;
 :data:`SEGMENTS_QOS`), logs each segment as it starts, and exits with code 0 once the
 program is done, leaving 0 V.
@@ -125,11 +131,7 @@ class ExperimentNode(Node):
     def _on_sample(self, msg: JointState) -> None:
         if self.exit_code is not None:
             return
-        if self._runner.start_time is None and self._command_pub.get_subscription_count() == 0:
-            # nobody takes the program's output yet (discovery can take seconds on a busy
-            # machine): starting now would run part of the program into the void
-            self.get_logger().info(f'waiting for a subscriber of {self._command_pub.topic_name}',
-                                   once=True)
+        if self._runner.start_time is None and not self._readers_ready():
             return
         stamp = msg.header.stamp
         step = self._runner.advance((stamp.sec * 1_000_000_000 + stamp.nanosec) * 1e-9)
@@ -143,6 +145,21 @@ class ExperimentNode(Node):
         if step.done:
             self.get_logger().info(f'done: {self._runner.count} segments; holding 0 V')
             self.exit_code = 0
+
+    def _readers_ready(self) -> bool:
+        """Whether every reader of the target has acknowledged the program's first value;
+        publishes that value again when not (answering the sample)."""
+        topic = self._command_pub.topic_name
+        if self._command_pub.get_subscription_count() == 0:
+            # discovery can take seconds on a busy machine: nobody would take the program
+            self.get_logger().info(f'waiting for a subscriber of {topic}', once=True)
+            return False
+        if self._last_command is not None and self._command_pub.wait_for_all_acked(
+                Duration(seconds=0)):
+            self.get_logger().info(f'every reader of {topic} has the first value: starting')
+            return True
+        self._publish_command(self._runner.first_command)
+        return False
 
     def _on_signal(self, signum: int, _frame) -> None:
         """Stop spinning; :meth:`on_exit` then sends 0 V while the context still works."""
