@@ -65,6 +65,9 @@ def record_run(launch, ros_env, ros_node, pattern):
     finally:
         stop(commander)
         listener.close()
+    # every reader has every sample from 0 on: the driver runs on only once they all
+    # acknowledged sample 0 (this listener is not the one that answers)
+    assert data[0, 0] == 0.0 and np.allclose(np.diff(data[:, 0]), 1 / 500.0, atol=1e-9)
     return data
 
 

@@ -16,11 +16,12 @@ published, and the command stays; any other device error is a fault: 0 V, the co
 forgotten until a new one, reconnection left to the backend.
 ``lockstep`` (sim only): publish sample k and /clock, wait for the command answering it
 (or ``lockstep_timeout`` of wall time), integrate one period, repeat; runs as fast as the
-answering node. It starts ``lockstep_start_grace`` after ``voltage_command`` has a
-publisher and ``joint_states`` has ``lockstep_subscribers`` subscribers, so every node sees
-sample 0 (discovery is asymmetric: a reader this writer has matched may not have matched
-the writer yet, and drops what it is sent until it has; on a loaded 2-core machine that
-took tens of milliseconds, so the grace is a margin, not a handshake). Stamps are sample
+answering node. Sample 0 goes out once ``voltage_command`` has a publisher and
+``joint_states`` has ``lockstep_subscribers`` subscribers; sample 1 only once every
+joint_states reader has acknowledged sample 0, so every node sees every sample. (Discovery
+is asymmetric: a reader this writer has matched may not have matched the writer yet; it
+gets the writer's history once it has, but a fast lockstep run would push early samples
+out of the 100-deep history first. An acknowledgement proves the match.) Stamps are sample
 time from 0 s; nodes with ``use_sim_time`` follow /clock.
 """
 
@@ -31,6 +32,7 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rosgraph_msgs.msg import Clock
+from rclpy.duration import Duration
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
@@ -65,9 +67,6 @@ DRIVER_PARAMS = (
           'stepping without one [s]', limits=(0.001, 60.0)),
     Param('lockstep_subscribers', 1, 'lockstep: joint_states subscribers to wait for '
           'before sample 0 [1]', limits=(0, 100), read_only=True),
-    Param('lockstep_start_grace', 0.2, 'lockstep: wall time to wait, once every endpoint is '
-          'matched here, before sample 0, for the other side of discovery [s]',
-          limits=(0.0, 10.0), read_only=True),
     Param('preset', 'virtual_pms', 'sim: simulator preset (ideal = Table 1 exactly)',
           choices=tuple(sorted(PRESETS)), read_only=True),
     Param('seed', 0, 'sim: tachometer noise seed [1]', limits=(0, 2**31 - 1), read_only=True),
@@ -207,7 +206,8 @@ class DriverNode(Node):
             self._clock_pub = self.create_publisher(Clock, '/clock', interface.CLOCK_QOS)
             self._awaiting = False
             self._started = False
-            self._ready_since: float | None = None
+            self._sample_zero_sent = False
+            self._sample_zero_answered = False
             self._wait_timer = self.create_timer(values['lockstep_timeout'], self._on_wait_timeout)
             self._start_timer = self.create_timer(0.01, self._try_start_lockstep)
             self.get_logger().info(
@@ -284,6 +284,8 @@ class DriverNode(Node):
         if self._lockstep:
             if self._awaiting:
                 self._advance_lockstep()
+            elif self._sample_zero_sent:
+                self._sample_zero_answered = True
         else:
             self._apply_realtime(self._gate.select(now=self._now()))
 
@@ -308,24 +310,30 @@ class DriverNode(Node):
 
     # ---- lockstep engine ---------------------------------------------------------------
     def _try_start_lockstep(self) -> None:
-        wanted = self._params['lockstep_subscribers']
-        if (self._started or self._sample_pub.get_subscription_count() < wanted
-                or self.count_publishers(interface.VOLTAGE_COMMAND) < 1):
-            self._ready_since = None
+        """Publish sample 0 once the endpoints are matched here; start once every reader
+        has acknowledged it (polled by the start timer)."""
+        if self._started:  # the EventsExecutor may deliver queued ticks of a destroyed timer
             return
-        now = time.monotonic()
-        if self._ready_since is None:
-            self._ready_since = now
-        if now - self._ready_since < self._params['lockstep_start_grace']:
+        if not self._sample_zero_sent:
+            if (self._sample_pub.get_subscription_count() < self._params['lockstep_subscribers']
+                    or self.count_publishers(interface.VOLTAGE_COMMAND) < 1):
+                return
+            self._sample_zero_sent = True
+            self._publish_sample(self._sample)
             return
-        # the EventsExecutor may still deliver queued ticks of a destroyed timer
+        if not self._sample_pub.wait_for_all_acked(Duration(seconds=0)):
+            self.get_logger().info('lockstep: waiting for every joint_states reader to '
+                                   'acknowledge sample 0', once=True)
+            return
         self._started = True
         self._start_timer.cancel()
         self.destroy_timer(self._start_timer)
         self.get_logger().info('lockstep: started')
-        self._publish_sample(self._sample)
         self._awaiting = True
-        self._wait_timer.reset()
+        if self._sample_zero_answered:
+            self._advance_lockstep()
+        else:
+            self._wait_timer.reset()
 
     def _on_wait_timeout(self) -> None:
         if self._awaiting:
