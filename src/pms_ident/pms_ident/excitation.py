@@ -540,28 +540,33 @@ def load_program(path: str | Path, *, limit: float = MAX_VOLTAGE) -> Program:
         raise ProgramError(f'program file {path}: {error}') from None
 
 
-def describe(part: Part) -> str:
+def describe(part: Part, unit: str = 'V') -> str:
     """Return a short human description of a part, e.g. 'step +0.5 V for 0.3 s'.
+
+    ``unit`` is the target's: V for voltage_command, rad/s or rad for a setpoint.
 
     Examples
     --------
     >>> describe(Part(kind='sine', duration=9.42, amplitude=0.5, frequency=2.0,
     ...               settle_cycles=1, measured_cycles=2))
     'sine 0.5 V at 2 rad/s (0.318 Hz), 1 + 2 cycles, 9.42 s'
+    >>> describe(Part(kind='rest', duration=0.1), 'rad/s')
+    'rest at 0 rad/s for 0.1 s'
     """
+    about = f' about {part.offset:g} {unit}' if part.offset else ''
     if part.kind == 'step':
-        return f'step {part.amplitude:+g} V for {part.duration:.3g} s'
+        return f'step {part.amplitude:+g} {unit}{about} for {part.duration:.3g} s'
     if part.kind == 'sine':
-        return (f'sine {part.amplitude:g} V at {part.frequency:.4g} rad/s '
+        return (f'sine {part.amplitude:g} {unit}{about} at {part.frequency:.4g} rad/s '
                 f'({part.frequency / (2.0 * math.pi):.3g} Hz), {part.settle_cycles} + '
                 f'{part.measured_cycles} cycles, {part.duration:.3g} s')
     if part.kind == 'chirp':
-        return (f'chirp {part.amplitude:g} V from {part.frequency:.4g} to '
+        return (f'chirp {part.amplitude:g} {unit}{about} from {part.frequency:.4g} to '
                 f'{part.stop_frequency:.4g} rad/s in {part.duration:.3g} s')
     if part.kind == 'prbs':
-        return (f'prbs +-{part.amplitude:g} V, order {part.order}, bit {part.bit_time:.3g} s, '
-                f'{part.duration:.3g} s')
-    return f'rest at {part.offset:g} V for {part.duration:.3g} s'
+        return (f'prbs +-{part.amplitude:g} {unit}{about}, order {part.order}, bit '
+                f'{part.bit_time:.3g} s, {part.duration:.3g} s')
+    return f'rest at {part.offset:g} {unit} for {part.duration:.3g} s'
 
 
 @dataclasses.dataclass(frozen=True)
