@@ -58,6 +58,10 @@ SEGMENTS_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
 EXIT_INTERRUPTED = 130
 #: Wall time to wait for the last command and marks to be acknowledged on exit [s].
 _FLUSH_TIMEOUT = 5.0
+#: Wall time to wait for the acknowledgements of the program's first value after each time
+#: it is sent [s]: matched readers answer within it, so the program starts at the next
+#: sample and a lockstep run does not depend on the acknowledgement's timing.
+_FIRST_VALUE_ACK_WAIT = 0.05
 
 _TIME = (0.0, 3600.0)
 _FREQUENCY = (1e-3, 1e5)
@@ -115,6 +119,7 @@ class ExperimentNode(Node):
         except (ProgramError, ParameterException) as error:
             raise StartupError(' '.join(str(error).split())) from None
         self._runner = ProgramRunner(program)
+        self._unit = unit
         self._command_pub = self.create_publisher(Float64, target, interface.COMMAND_QOS)
         self._marks_pub = self.create_publisher(String, SEGMENTS_TOPIC, SEGMENTS_QOS)
         self.create_subscription(JointState, interface.JOINT_STATES, self._on_sample,
@@ -140,10 +145,10 @@ class ExperimentNode(Node):
             self.get_logger().info(
                 f'segment {step.started.index + 1} of {self._runner.count} at '
                 f'{step.started.start - self._runner.start_time:.4f} s: '
-                f'{describe(self._runner.part)}')
+                f'{describe(self._runner.part, self._unit)}')
         self._publish_command(step.command)
         if step.done:
-            self.get_logger().info(f'done: {self._runner.count} segments; holding 0 V')
+            self.get_logger().info(f'done: {self._runner.count} segments; holding 0 {self._unit}')
             self.exit_code = 0
 
     def _readers_ready(self) -> bool:
@@ -159,6 +164,7 @@ class ExperimentNode(Node):
             self.get_logger().info(f'every reader of {topic} has the first value: starting')
             return True
         self._publish_command(self._runner.first_command)
+        self._command_pub.wait_for_all_acked(Duration(seconds=_FIRST_VALUE_ACK_WAIT))
         return False
 
     def _on_signal(self, signum: int, _frame) -> None:
@@ -182,7 +188,7 @@ class ExperimentNode(Node):
             self._publish_marks(self._runner.abort())
             where = (f'in segment {position + 1} of {self._runner.count}' if position >= 0
                      else 'before the first sample')
-            self.get_logger().warning(f'interrupted {where}; 0 V')
+            self.get_logger().warning(f'interrupted {where}; 0 {self._unit}')
         if self._last_command != 0.0:
             self._publish_command(0.0)
         for publisher in (self._command_pub, self._marks_pub):
