@@ -95,9 +95,9 @@ class RosProbe:
             self.executor.spin_once(timeout_sec=0.05)
 
     def call(self, client, request, *, timeout=30.0):
-        """Call a service and return its response."""
-        if not client.wait_for_service(timeout_sec=timeout):
-            pytest.fail(f'service {client.srv_name} not available after {timeout} s')
-        future = client.call_async(request)
-        self.spin_until(future.done, timeout=timeout, message=f'{client.srv_name} response')
-        return future.result()
+        """Call a service and return its response (resent if the response is lost)."""
+        from pms_driver.node_tools import call_service
+        try:
+            return call_service(self.executor, client, request, timeout=timeout)
+        except TimeoutError as error:
+            pytest.fail(str(error))

@@ -1,4 +1,5 @@
-"""Node plumbing shared by every PMS node: parameter declaration and validation, main().
+"""Node plumbing shared by every PMS node: parameter declaration and validation, main(),
+and a service call that survives a lost response (:func:`call_service`).
 
 Each node lists its parameters once as :class:`Param` records; :class:`ParameterBinding`
 declares them with descriptors (description with unit, range, read-only), validates every
@@ -14,6 +15,7 @@ import math
 import signal
 import sys
 import threading
+import time
 from typing import Any, Callable, Sequence
 
 import rclpy
@@ -24,7 +26,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
-__all__ = ['Param', 'ParameterBinding', 'StartupError', 'run_node']
+__all__ = ['Param', 'ParameterBinding', 'StartupError', 'call_service', 'run_node']
 
 
 class StartupError(Exception):
@@ -213,3 +215,35 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None, *,
             node.destroy_node()
         rclpy.try_shutdown()
     return code
+
+
+def call_service(executor, client, request, *, timeout: float = 30.0,
+                 resend_after: float = 5.0):
+    """Call a service, spinning ``executor``; send the request again every
+    ``resend_after`` [s] until an answer comes; return the first response.
+
+    A Fast DDS server whose response writer has not matched the client's reader within
+    100 ms drops the response ("client will not receive response"), although
+    ``wait_for_service`` said yes: on a loaded machine that happens. Use it only for
+    requests that may run twice (triggers, parameter changes).
+
+    Raises
+    ------
+    TimeoutError
+        The service did not appear, or did not answer, within ``timeout`` [s].
+    """
+    if not client.wait_for_service(timeout_sec=timeout):
+        raise TimeoutError(f'service {client.srv_name} did not appear within {timeout:g} s')
+    deadline = time.monotonic() + timeout
+    futures = []
+    while True:
+        futures.append(client.call_async(request))
+        resend = min(time.monotonic() + resend_after, deadline)
+        while time.monotonic() < resend:
+            for future in futures:
+                if future.done():
+                    return future.result()
+            executor.spin_once(timeout_sec=0.05)
+        if time.monotonic() >= deadline:
+            raise TimeoutError(f'service {client.srv_name} did not answer within '
+                               f'{timeout:g} s ({len(futures)} requests)')

@@ -186,20 +186,16 @@ class Monitor:
     def call_trigger(self, service: str, *, timeout: float = 60.0) -> tuple[bool, str]:
         """Call a std_srvs/Trigger service; return (success, message)."""
         from std_srvs.srv import Trigger
+
+        from pms_driver.node_tools import call_service
         client = self.node.create_client(Trigger, service)
         try:
-            if not client.wait_for_service(timeout_sec=timeout):
-                raise LabError(f'service {service} did not appear within {timeout:g} s')
-            future = client.call_async(Trigger.Request())
-            deadline = time.monotonic() + timeout
-            while not future.done():
-                if time.monotonic() > deadline:
-                    raise LabError(f'service {service} did not answer within {timeout:g} s')
-                self.spin_once()
-            response = future.result()
-            return response.success, response.message
+            response = call_service(self.executor, client, Trigger.Request(), timeout=timeout)
+        except TimeoutError as error:
+            raise LabError(str(error)) from None
         finally:
             self.node.destroy_client(client)
+        return response.success, response.message
 
     def close(self) -> None:
         """Destroy the node and its context."""
