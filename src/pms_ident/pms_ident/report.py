@@ -15,6 +15,12 @@ from typing import Any, Sequence
 
 __all__ = ['Report', 'fmt']
 
+#: After load, the page marks <body> with how many images it has and how many decoded
+#: (data-images, data-images-decoded): tools/screenshot_report.sh reads them.
+_IMAGE_CHECK = ('addEventListener("load", () => { const images = [...document.images]; '
+                'document.body.dataset.images = images.length; '
+                'document.body.dataset.imagesDecoded = '
+                'images.filter(image => image.complete && image.naturalWidth > 0).length; });')
 _STYLE = """
 body { font-family: system-ui, sans-serif; max-width: 60rem; margin: 2rem auto; padding: 0 1rem;
        color: #222; line-height: 1.45; }
@@ -111,7 +117,7 @@ class Report:
         for key, title, body in self._sections:
             parts.append(f'<section id="{html.escape(key)}"><h2>{html.escape(key)}: '
                          f'{html.escape(title)}</h2>{"".join(body)}</section>')
-        parts.append('</body></html>')
+        parts.append(f'<script>{_IMAGE_CHECK}</script></body></html>')
         page = self.directory / 'index.html'
         page.write_text('\n'.join(parts))
         (self.directory / 'results.json').write_text(
