@@ -6,6 +6,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+from pms_ident.excitation import load_program
 from pms_ident.lab_runtime import LabOptions
 from pms_ident.lab_stages import POSITION_STEP, VELOCITY_SINE, VELOCITY_STEP, \
     closed_loop_comparison
@@ -122,8 +123,12 @@ def write_report(options: LabOptions, *, answers: dict, open_loop: dict, identif
         'node_vs_offline_relative_difference': agreement}
     report.section('Q5', 'open-loop steps: k = y_ss / A and tau from the log slope',
                    results=ident_results)
-    report.text(f'The experiment node ran steps of 0.5, 1.0 and 2.5 V (and their negatives) on '
-                f'{rig}; the recorder wrote bags/open_loop. Per step:')
+    steps = load_program(open_loop['program']).step
+    amplitudes = ', '.join(f'{amplitude:g}' for amplitude in steps.amplitudes)
+    report.text(f'The experiment node ran steps of {amplitudes} V'
+                f'{" (and their negatives)" if steps.both_signs else ""} on {rig}; the '
+                f'recorder wrote bags/open_loop. Per step used in the fit (the validation '
+                f'step of Q7 is held out):')
     if step_id is not None:
         report.table(['segment', 'A [V]', 'y_ss [rpm]', 'k [rpm/V]', 'tau [ms]',
                       'tau stderr [ms]', 'window [ms]'],
