@@ -264,7 +264,7 @@ def test_identification_through_the_serial_bridge_finds_the_emulated_motor(
 def test_the_program_waits_for_a_reader_of_what_it_drives(launch, ros_node):
     """No program runs into the void: until something subscribes the experiment's target
     (here velocity_setpoint, no controller yet) samples are not answered and no segment
-    starts; once a reader appears and has acknowledged the program's first value, the
+    starts; once a reader appears it is sent 0 until it has acknowledged one, then the
     program starts from its first segment."""
     node = ros_node.node
     marks = []
@@ -292,7 +292,9 @@ def test_the_program_waits_for_a_reader_of_what_it_drives(launch, ros_node):
     ros_node.spin_until(lambda: marks, message='the first segment mark')
     first = decode_mark(marks[0].data)
     assert first.event == 'start' and first.segment.index == 0
-    assert 'every reader of /velocity_setpoint has the first value: starting' in (
+    assert 'every reader of /velocity_setpoint is matched: starting' in (
         process.log_path.read_text())
-    ros_node.spin_until(lambda: received, message='the first setpoint')
-    assert received[0] == 10.0  # the step's value from the first message on
+    # 0 until the probe had acknowledged one, then the step from the program's first sample
+    ros_node.spin_until(lambda: 10.0 in received, message='the step on velocity_setpoint')
+    assert received[0] == 0.0
+    assert set(received[:received.index(10.0)]) == {0.0}

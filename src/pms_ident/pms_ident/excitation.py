@@ -543,7 +543,12 @@ def load_program(path: str | Path, *, limit: float = MAX_VOLTAGE) -> Program:
 def describe(part: Part, unit: str = 'V') -> str:
     """Return a short human description of a part, e.g. 'step +0.5 V for 0.3 s'.
 
-    ``unit`` is the target's: V for voltage_command, rad/s or rad for a setpoint.
+    Parameters
+    ----------
+    part : Part
+        The part.
+    unit : str
+        The target's unit: V for voltage_command, rad/s or rad for a setpoint.
 
     Examples
     --------
@@ -635,12 +640,6 @@ class ProgramRunner:
     def start_time(self) -> float | None:
         """Instant of the first sample, the program's time origin [s] (None before it)."""
         return self._start_time
-
-    @property
-    def first_command(self) -> float:
-        """The command the program starts with (that of its first sample) [target unit]."""
-        part = self._parts[0]
-        return part.command(0.0, segment=part.segment(index=0, start=0.0))
 
     @property
     def done(self) -> bool:

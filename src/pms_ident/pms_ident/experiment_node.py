@@ -6,19 +6,23 @@ Subscribes ``joint_states`` and answers *every* sample with one ``voltage_comman
 the sample's stamp by :class:`pms_ident.excitation.ProgramRunner`, so it runs unchanged
 against a realtime driver and a lockstep one (which waits for exactly one answer per
 sample), and under ``use_sim_time``. Times count from the first sample of the program.
-The program starts once every reader of the target has it: until the target has a
-subscriber nothing is answered; then each sample is answered with the program's first
-value until every (reliable) reader has acknowledged one (``wait_for_all_acked``). A
-reader the experiment has matched may not have matched the experiment yet and drops what
-it is sent (asymmetric discovery; it cost a realtime lab's sine its first 90 ms); an
-acknowledgement proves the match. Publishes
-the segment marks on ``experiment/segments`` (:mod:`pms_ident.segments`;
+Publishes the segment marks on ``experiment/segments`` (:mod:`pms_ident.segments`;
 :data:`SEGMENTS_QOS`), logs each segment as it starts, and exits with code 0 once the
-program is done, leaving 0 V.
+program is done, leaving 0 on the target (V, or a setpoint of 0).
 
-Ctrl-C / SIGTERM: the running segment gets an end mark with ``completed: false``, 0 V is
+The program starts only once every reader of the target has matched the experiment. A
+subscriber count is the writer's side of discovery only: a reader the experiment has
+matched may not have matched the experiment yet and drops what it is sent (it cost a
+realtime lab's sine its first 90 ms). So: while the target has no subscriber the latest
+sample is held unanswered (a lockstep driver waits for it; a steady 10 ms timer looks
+again); then samples are answered with 0, the value the program also ends with, until
+every reliable reader has acknowledged one (``wait_for_all_acked``), which proves the
+match. After the first 0 the node waits up to 50 ms for the acknowledgements, so with
+matched readers the program starts at the next sample and lockstep runs repeat exactly.
+
+Ctrl-C / SIGTERM: the running segment gets an end mark with ``completed: false``, 0 is
 published, and the node exits with code 130. (The node takes SIGINT and SIGTERM over from
-rclpy, whose handler would shut the context down before 0 V could be sent.)
+rclpy, whose handler would shut the context down before 0 could be sent.)
 
 Parameters (read-only: a program is fixed once it runs): ``program_file`` (a YAML file, see
 :func:`pms_ident.excitation.load_program`; its values become the defaults of the program
@@ -31,8 +35,10 @@ parameters, which ``-p`` still overrides) and the program parameters of
 from __future__ import annotations
 
 import signal
+import time
 
 import rclpy.signals
+from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
@@ -58,10 +64,13 @@ SEGMENTS_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
 EXIT_INTERRUPTED = 130
 #: Wall time to wait for the last command and marks to be acknowledged on exit [s].
 _FLUSH_TIMEOUT = 5.0
-#: Wall time to wait for the acknowledgements of the program's first value after each time
-#: it is sent [s]: matched readers answer within it, so the program starts at the next
-#: sample and a lockstep run does not depend on the acknowledgement's timing.
-_FIRST_VALUE_ACK_WAIT = 0.05
+#: Wall time to wait for the acknowledgements of the first 0 sent before the program [s]:
+#: matched readers answer within it, so the program starts at the next sample.
+_FIRST_ACK_WAIT = 0.05
+#: Steady-clock period of the look for a target subscriber while a sample waits [s].
+_READER_POLL = 0.01
+#: Wall time between warnings while the program waits for its readers [s].
+_WAIT_WARNING = 5.0
 
 _TIME = (0.0, 3600.0)
 _FREQUENCY = (1e-3, 1e5)
@@ -125,6 +134,10 @@ class ExperimentNode(Node):
         self.create_subscription(JointState, interface.JOINT_STATES, self._on_sample,
                                  interface.SAMPLE_QOS)
         self._last_command: float | None = None
+        self._unanswered: JointState | None = None  # a sample held until the target has a reader
+        self._waiting_since: float | None = None
+        self._reader_poll = self.create_timer(_READER_POLL, self._answer_held_sample,
+                                              clock=Clock(clock_type=ClockType.STEADY_TIME))
         rclpy.signals.uninstall_signal_handlers()
         signal.signal(signal.SIGINT, self._on_signal)
         signal.signal(signal.SIGTERM, self._on_signal)
@@ -136,8 +149,14 @@ class ExperimentNode(Node):
     def _on_sample(self, msg: JointState) -> None:
         if self.exit_code is not None:
             return
-        if self._runner.start_time is None and not self._readers_ready():
+        if self._runner.start_time is None:
+            self._unanswered = msg
+            self._answer_held_sample()
             return
+        self._run(msg)
+
+    def _run(self, msg: JointState) -> None:
+        """Answer ``msg`` with the program's command and publish its marks."""
         stamp = msg.header.stamp
         step = self._runner.advance((stamp.sec * 1_000_000_000 + stamp.nanosec) * 1e-9)
         self._publish_marks(step.marks)
@@ -151,24 +170,38 @@ class ExperimentNode(Node):
             self.get_logger().info(f'done: {self._runner.count} segments; holding 0 {self._unit}')
             self.exit_code = 0
 
-    def _readers_ready(self) -> bool:
-        """Whether every reader of the target has acknowledged the program's first value;
-        publishes that value again when not (answering the sample)."""
+    def _answer_held_sample(self) -> None:
+        """Before the program: answer the held sample with 0 once the target has a
+        subscriber, or start the program with it once every reader acknowledged a 0."""
+        msg = self._unanswered
+        if msg is None or self.exit_code is not None:
+            return
         topic = self._command_pub.topic_name
+        now = time.monotonic()
+        if self._waiting_since is None:
+            self._waiting_since = now
+        elif now - self._waiting_since > _WAIT_WARNING:
+            self.get_logger().warning(
+                f'still waiting for every reader of {topic} after '
+                f'{now - self._waiting_since:.0f} s', throttle_duration_sec=_WAIT_WARNING)
         if self._command_pub.get_subscription_count() == 0:
             # discovery can take seconds on a busy machine: nobody would take the program
             self.get_logger().info(f'waiting for a subscriber of {topic}', once=True)
-            return False
+            return
+        self._unanswered = None
         if self._last_command is not None and self._command_pub.wait_for_all_acked(
                 Duration(seconds=0)):
-            self.get_logger().info(f'every reader of {topic} has the first value: starting')
-            return True
-        self._publish_command(self._runner.first_command)
-        self._command_pub.wait_for_all_acked(Duration(seconds=_FIRST_VALUE_ACK_WAIT))
-        return False
+            self.get_logger().info(f'every reader of {topic} is matched: starting')
+            self._reader_poll.cancel()
+            self._run(msg)
+            return
+        first = self._last_command is None
+        self._publish_command(0.0)
+        if first:
+            self._command_pub.wait_for_all_acked(Duration(seconds=_FIRST_ACK_WAIT))
 
     def _on_signal(self, signum: int, _frame) -> None:
-        """Stop spinning; :meth:`on_exit` then sends 0 V while the context still works."""
+        """Stop spinning; :meth:`on_exit` then sends 0 while the context still works."""
         if self.exit_code is None:
             self.get_logger().warning(f'{signal.Signals(signum).name}: stopping the experiment')
             self.exit_code = EXIT_INTERRUPTED
@@ -177,17 +210,17 @@ class ExperimentNode(Node):
         for mark in marks:
             self._marks_pub.publish(String(data=encode_mark(mark)))
 
-    def _publish_command(self, voltage: float) -> None:
-        self._command_pub.publish(Float64(data=voltage))
-        self._last_command = voltage
+    def _publish_command(self, value: float) -> None:
+        self._command_pub.publish(Float64(data=value))
+        self._last_command = value
 
     def on_exit(self) -> None:
-        """Leave 0 V: close an interrupted segment, send 0 V unless that was the last."""
+        """Leave 0: close an interrupted segment, send 0 unless that was the last command."""
         if not self._runner.done:
             position = self._runner.position
             self._publish_marks(self._runner.abort())
             where = (f'in segment {position + 1} of {self._runner.count}' if position >= 0
-                     else 'before the first sample')
+                     else 'before the program started')
             self.get_logger().warning(f'interrupted {where}; 0 {self._unit}')
         if self._last_command != 0.0:
             self._publish_command(0.0)

@@ -58,14 +58,10 @@ def open_loop_program(options: LabOptions) -> Path:
 
 
 def setpoint_program(options: LabOptions, name: str, *, sine: dict[str, float]) -> Path:
-    """A program that drives a controller's setpoint with a sinusoid (experiment target).
-
-    It starts with 0.1 s at rest (setpoint 0, where the controller is): the experiment
-    answers with the program's first value until the controller has it, and the sine's
-    offset would otherwise be on before the program's clock starts."""
+    """A program that drives a controller's setpoint with a sinusoid (experiment target)."""
     cycles = 2 if options.quick else 3
     data = {'experiment': {'ros__parameters': {
-        'sequence': ['sine'], 'initial_rest': 0.1, 'final_rest': 0.0,
+        'sequence': ['sine'], 'initial_rest': 0.0, 'final_rest': 0.0,
         'sine': {'amplitude': sine['amplitude'], 'offset': sine['offset'],
                  'start_frequency': sine['frequency'], 'stop_frequency': sine['frequency'],
                  'per_decade': 1, 'settle_cycles': 1, 'measured_cycles': cycles,

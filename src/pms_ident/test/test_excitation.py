@@ -182,17 +182,6 @@ def test_runner_commands_follow_the_segment_command_law():
         assert np.allclose(commands[k], segment.command(k * DT), atol=1e-12)
 
 
-@pytest.mark.parametrize('parameters, first', [
-    ({'sequence': ['step'], 'step.amplitudes': [1.5]}, 0.0),  # the initial rest
-    ({'sequence': ['step'], 'initial_rest': 0.0, 'step.amplitudes': [1.5]}, 1.5),
-    ({'sequence': ['sine'], 'initial_rest': 0.0, 'sine.offset': 0.5}, 0.5)],
-    ids=['rest', 'step', 'sine'])
-def test_runner_first_command_is_what_the_first_sample_gets(parameters, first):
-    runner = ProgramRunner(Program.from_parameters(parameters))
-    assert runner.first_command == first
-    assert runner.advance(12.5).command == pytest.approx(first, abs=1e-12)
-
-
 def test_runner_abort_closes_the_running_segment_as_not_completed():
     runner = ProgramRunner(Program())
     assert runner.abort() == ()  # nothing started
