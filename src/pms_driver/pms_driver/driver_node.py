@@ -53,6 +53,9 @@ __all__ = ['DriverNode', 'main']
 
 BACKENDS = {'sim': SimBackend, 'serial': SerialBackend, 'comedi': ComediBackend}
 
+#: Wall time after which a missing acknowledgement of sample 0 is warned about [s].
+_ACK_WARNING = 5.0
+
 DRIVER_PARAMS = (
     Param('backend', 'sim', 'motor backend: sim (virtual PMS), serial (bridge), comedi (DAQ)',
           choices=tuple(BACKENDS), read_only=True),
@@ -208,6 +211,7 @@ class DriverNode(Node):
             self._started = False
             self._sample_zero_sent = False
             self._sample_zero_answered = False
+            self._published_at = 0.0  # monotonic time of the last sample published [s]
             self._wait_timer = self.create_timer(values['lockstep_timeout'], self._on_wait_timeout)
             self._start_timer = self.create_timer(0.01, self._try_start_lockstep)
             self.get_logger().info(
@@ -322,8 +326,14 @@ class DriverNode(Node):
             self._publish_sample(self._sample)
             return
         if not self._sample_pub.wait_for_all_acked(Duration(seconds=0)):
-            self.get_logger().info('lockstep: waiting for every joint_states reader to '
-                                   'acknowledge sample 0', once=True)
+            waited = time.monotonic() - self._published_at
+            if waited > _ACK_WARNING:  # a stopped reader stays matched until its lease ends
+                self.get_logger().warning(
+                    f'lockstep: a joint_states reader has not acknowledged sample 0 for '
+                    f'{waited:.0f} s', throttle_duration_sec=_ACK_WARNING)
+            else:
+                self.get_logger().info('lockstep: waiting for every joint_states reader to '
+                                       'acknowledge sample 0', once=True)
             return
         self._started = True
         self._start_timer.cancel()
@@ -336,7 +346,9 @@ class DriverNode(Node):
             self._wait_timer.reset()
 
     def _on_wait_timeout(self) -> None:
-        if self._awaiting:
+        # a tick queued before the last publication (EventsExecutor) is not a timeout
+        fresh = time.monotonic() - self._published_at < 0.5 * self._params['lockstep_timeout']
+        if self._awaiting and not fresh:
             self._lockstep_timeouts += 1
             self._advance_lockstep()
 
@@ -402,6 +414,7 @@ class DriverNode(Node):
     # ---- publishing --------------------------------------------------------------------
     def _publish_sample(self, sample: Sample) -> None:
         if self._lockstep:
+            self._published_at = time.monotonic()
             self._clock_pub.publish(Clock(clock=interface.time_message(self._time_ns)))
         self._sample_pub.publish(interface.joint_state_message(sample, stamp_ns=self._time_ns))
         self._published += 1
