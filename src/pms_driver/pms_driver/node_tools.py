@@ -22,7 +22,8 @@ import rclpy
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
+from rclpy.client import Client
+from rclpy.executors import Executor, ExternalShutdownException
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
@@ -217,33 +218,54 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None, *,
     return code
 
 
-def call_service(executor, client, request, *, timeout: float = 30.0,
-                 resend_after: float = 5.0):
-    """Call a service, spinning ``executor``; send the request again every
-    ``resend_after`` [s] until an answer comes; return the first response.
+def call_service(executor: Executor, client: Client, request: Any, *,
+                 timeout: float = 30.0, resend_after: float = 5.0) -> Any:
+    """Call a service, spinning ``executor``, and send the request again every
+    ``resend_after`` until an answer comes.
 
     A Fast DDS server whose response writer has not matched the client's reader within
     100 ms drops the response ("client will not receive response"), although
-    ``wait_for_service`` said yes: on a loaded machine that happens. Use it only for
-    requests that may run twice (triggers, parameter changes).
+    ``wait_for_service`` said yes: on a loaded machine that happens. Only for requests
+    that may be served twice (a trigger whose repetition changes nothing, parameters).
+
+    Parameters
+    ----------
+    executor : rclpy.executors.Executor
+        Spins the client's node.
+    client : rclpy.client.Client
+        The service client.
+    request
+        The request message.
+    timeout : float
+        For the service to appear and answer, in all [s].
+    resend_after : float
+        Wall time between sends of the request [s].
+
+    Returns
+    -------
+    The first response.
 
     Raises
     ------
     TimeoutError
-        The service did not appear, or did not answer, within ``timeout`` [s].
+        The service did not appear, or did not answer, within ``timeout``.
     """
+    deadline = time.monotonic() + timeout
     if not client.wait_for_service(timeout_sec=timeout):
         raise TimeoutError(f'service {client.srv_name} did not appear within {timeout:g} s')
-    deadline = time.monotonic() + timeout
     futures = []
-    while True:
-        futures.append(client.call_async(request))
-        resend = min(time.monotonic() + resend_after, deadline)
-        while time.monotonic() < resend:
-            for future in futures:
-                if future.done():
-                    return future.result()
-            executor.spin_once(timeout_sec=0.05)
-        if time.monotonic() >= deadline:
-            raise TimeoutError(f'service {client.srv_name} did not answer within '
-                               f'{timeout:g} s ({len(futures)} requests)')
+    try:
+        while True:
+            futures.append(client.call_async(request))
+            resend = min(time.monotonic() + resend_after, deadline)
+            while time.monotonic() < resend:
+                for future in futures:
+                    if future.done():
+                        return future.result()
+                executor.spin_once(timeout_sec=0.05)
+            if time.monotonic() >= deadline:
+                raise TimeoutError(f'service {client.srv_name} did not answer within '
+                                   f'{timeout:g} s ({len(futures)} requests)')
+    finally:
+        for future in futures:
+            client.remove_pending_request(future)

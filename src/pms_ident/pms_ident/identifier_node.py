@@ -4,7 +4,8 @@ Accumulates every ``joint_states`` sample (stamp, effort = u [V], velocity = y [
 growing numpy buffers and the segment marks of ``experiment/segments``, and runs
 :func:`pms_ident.pipeline.identify` — the routine the ``identify`` command line tool runs
 on bags — on ``~/identify`` (std_srvs/Trigger: the response's message is the one-line
-summary, k [rad/s/V and rpm/V], tau [ms] per method and the NRMSE fits) and, when
+summary, k [rad/s/V and rpm/V], tau [ms] per method and the NRMSE fits; asked again with no
+new sample or mark it answers the same without identifying again) and, when
 ``identify_on_segment_end`` is true, after each step or sine segment ends. Works live
 (realtime or lockstep), fed by the player, and with ``use_sim_time``. A sample stamped
 no later than the previous one (a restarted player or driver) starts a new recording.
@@ -74,6 +75,7 @@ class IdentifierNode(Node):
         self._params = ParameterBinding(self, IDENTIFIER_PARAMS)
         self._buffer = pipeline.SampleBuffer()
         self._marks = []
+        self._request_answer: tuple[tuple, tuple[bool, str]] | None = None  # (data key, answer)
         self._pending_end: float | None = None
         self._rejected = 0
         self._samples = self.create_subscription(
@@ -127,7 +129,11 @@ class IdentifierNode(Node):
 
     def _on_identify(self, _request: Trigger.Request,
                      response: Trigger.Response) -> Trigger.Response:
-        response.success, response.message = self._identify('request')
+        # a request resent for a lost response, with no new data, gets the same answer
+        key = (len(self._buffer), self._buffer.last_stamp_ns, len(self._marks))
+        if self._request_answer is None or self._request_answer[0] != key:
+            self._request_answer = key, self._identify('request')
+        response.success, response.message = self._request_answer[1]
         return response
 
     # ---- identification ----------------------------------------------------------------
