@@ -127,14 +127,8 @@ class LoopRun:
         self.driver = launch('pms_driver', 'driver', params=driver_params(**(driver or {})))
 
     def samples(self):
-        """Return the joint_states samples so far, each sample instant once.
-
-        The driver may publish sample 0 more than once (its lockstep start timer can fire
-        again after destroy_timer); the controller answers each stamp once, so the copies
-        change nothing but the listener's count.
-        """
-        data = np.array(self.listener.samples).reshape(-1, 4)
-        return data[np.diff(data[:, 0], prepend=-np.inf) > 0.0]
+        """Return the joint_states samples so far."""
+        return np.array(self.listener.samples).reshape(-1, 4)
 
     def collect(self, samples):
         """Return the first ``samples`` joint_states samples and the ~/state rows of them."""

@@ -229,8 +229,9 @@ def test_reset_zeroes_the_encoder_and_the_time(emulator, backends):
     zero = backend.reset()
     assert zero.time == 0.0 and zero.position == 0.0 and zero.voltage == 0.0
     # the bridge clock ticks in plant steps: a sample within the same step has time 0 too
-    after, _ = tick(backend, seconds=3 * PERIOD)
+    after, errors = tick(backend, seconds=3 * PERIOD)
     times = [sample.time for sample in after]
+    assert times, errors
     assert times == sorted(times) and 0.0 < times[-1] < 1.0
 
 
