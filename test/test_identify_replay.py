@@ -55,3 +55,9 @@ def test_identifier_fed_by_the_player_equals_offline_identify(launch, ros_node, 
         live = load_model(tmp_path / 'live' / f'model_{method}.yaml')
         assert live.k == pytest.approx(model.k, rel=1e-9), method
         assert live.tau == pytest.approx(model.tau, rel=1e-9), method
+    # asked again with nothing new (as a resend after a lost response is): the same answer,
+    # the model files not written again
+    written = (tmp_path / 'live' / 'model_step.yaml').stat().st_mtime_ns
+    again = ros_node.call(client, Trigger.Request())
+    assert (again.success, again.message) == (response.success, response.message)
+    assert (tmp_path / 'live' / 'model_step.yaml').stat().st_mtime_ns == written
