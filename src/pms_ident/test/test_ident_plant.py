@@ -14,12 +14,13 @@ import numpy as np
 import pytest
 
 from pms_ident.identification import (
-    detect_segments, identify_frequency, identify_steps, segment_span, validate_model)
+    detect_segments, identify_frequency, identify_steps, validate_model)
 from pms_ident.segments import Segment
+
+from first_order_data import DT, held_input
 
 # SPEC §1 Table 1 and the amplifier gain
 J, KT, KB, D, R, L, KA = 140e-7, 0.052, 0.057, 1e-6, 2.4, 2.5e-3, 9.6
-DT = 1e-3                    # s, the lab's 1 kHz sample rate
 K_TABLE_1 = 168.29           # rad/s per V, SPEC §1 DC gain
 TAU_RANGE = (10.0e-3, 11.7e-3)  # s, see the module docstring
 IDENTIFY = (0.5, -0.5, 1.0, -1.0)  # V; the 2.5 V step is held out for validation
@@ -56,12 +57,7 @@ def _experiment(start=1700000000.0):
 
 def _record(segments, noise, seed=0):
     """t, u (command at t[k-1] held into u[k]) and the plant's speed y plus tach noise."""
-    start = segments[0].start
-    t = start + DT * np.arange(round((segments[-1].end - start) / DT) + 1)
-    u = np.zeros(t.size)
-    for segment in segments:
-        span = segment_span(t=t, start=segment.start, end=segment.end)
-        u[span] = segment.command(t[span.start - 1:span.stop - 1])
+    t, u = held_input(segments)
     # python-control holds U[k] over [t[k], t[k+1]): that is our u[k+1]
     y = control.forced_response(_plant(), T=DT * np.arange(t.size),
                                 U=np.append(u[1:], 0.0)).outputs
