@@ -10,7 +10,7 @@ import math
 import sys
 import time
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Callable, Iterator
 
 import yaml
 
@@ -163,20 +163,23 @@ class Monitor:
 
     def wait_for_reader(self, topic: str, node_name: str, *, timeout: float = 30.0) -> None:
         """Wait until node ``node_name`` subscribes ``topic`` (a fully qualified name)."""
-        deadline = time.monotonic() + timeout
-        while not any(info.node_name == node_name
-                      for info in self.node.get_subscriptions_info_by_topic(topic)):
-            if time.monotonic() > deadline:
-                raise LabError(f'{node_name} did not subscribe {topic} within {timeout:g} s')
-            self.spin_once()
+        self._spin_until(lambda: any(
+            info.node_name == node_name
+            for info in self.node.get_subscriptions_info_by_topic(topic)),
+            timeout, f'{node_name} did not subscribe {topic}')
 
     def wait_for_driver_commands(self, *, timeout: float = 30.0) -> None:
         """Wait until the driver's /diagnostics count a received voltage_command: the link
         from a controller to the driver is up (its discovery can take seconds)."""
+        self._spin_until(lambda: self.driver_commands, timeout,
+                         'the driver received no voltage_command')
+
+    def _spin_until(self, done: Callable[[], Any], timeout: float, failure: str) -> None:
+        """Spin until ``done()``; raise LabError '``failure`` within ``timeout`` [s]'."""
         deadline = time.monotonic() + timeout
-        while not self.driver_commands:
+        while not done():
             if time.monotonic() > deadline:
-                raise LabError(f'the driver received no voltage_command within {timeout:g} s')
+                raise LabError(f'{failure} within {timeout:g} s')
             self.spin_once()
 
     def spin_once(self, timeout: float = 0.05) -> None:
