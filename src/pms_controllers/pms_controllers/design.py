@@ -171,7 +171,7 @@ def closed_loop(*, model: FirstOrderModel, gains: PidGains, loop: str = 'velocit
         Which measurement is fed back.
     dead_time : float
         Dead time before the plant [s], as a third-order Pade approximant (for simulating a
-        rig's loop; the designs themselves stay delay-free).
+        rig's loop; the designs' own step responses are of the delay-free loop).
 
     Returns
     -------
