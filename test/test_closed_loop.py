@@ -319,6 +319,59 @@ def test_killed_controller_trips_the_driver_watchdog(design, launch, ros_node):
     run.stop()
 
 
+#: Injected sample gaps [ms]: a descheduled driver, a stalled bridge, a lost serial link; the
+#: longer ones outlast the watchdog (command_timeout 0.1 s), so the motor coasts on 0 V.
+GAPS_MS = (5, 20, 50, 100, 200)
+GAP_SETPOINT = 100.0  # [rad/s]
+
+
+def test_velocity_loop_rides_through_sample_gaps(design, launch, ros_node):
+    directory, numbers = design
+    max_overshoot = numbers['velocity_pi']['max_overshoot']
+    run = LoopRun(launch, ros_node, 'velocity_controller', params={'setpoint': GAP_SETPOINT},
+                  param_files=[gains_file(directory, 'velocity')])
+    settle = 500  # samples of steady running before each gap and after the last
+    for gap_ms in GAPS_MS:
+        start = len(run.listener.samples)
+        ros_node.spin_until(lambda: len(run.listener.samples) >= start + settle,
+                            message='the loop to settle')
+        seen = len(run.listener.samples)
+        result, = set_parameters(ros_node, 'pms_driver', inject_sample_gap=gap_ms)
+        assert result.successful, result.reason
+        ros_node.spin_until(lambda: np.any(np.diff(run.samples()[seen - 1:, 0]) > 1.5 * DT),
+                            message=f'the {gap_ms} ms gap')
+    end = len(run.listener.samples)
+    ros_node.spin_until(lambda: len(run.listener.samples) >= end + settle,
+                        message='the loop to settle after the last gap')
+    data = run.samples()
+    states = run.states.wait_for(len(data))
+    run.stop()
+    gap_ends = np.flatnonzero(np.diff(data[:, 0]) > 1.5 * DT) + 1
+    assert np.round(np.diff(data[:, 0])[gap_ends - 1] * 1e3).tolist() == [
+        gap + 1 for gap in GAPS_MS]
+    # the tachometer reading averaged over one ripple period (its ripple alone is +-2 %)
+    window = round(2.0 * math.pi / (RIG.tach_ripple_cycles * GAP_SETPOINT) / DT)
+    velocity = np.convolve(data[:, 2], np.ones(window) / window, mode='same')
+    margin = 1.0  # [%] beyond the specification
+    peaks, lows = [], []
+    for gap_ms, first in zip(GAPS_MS, gap_ends):
+        # over a gap the motor runs on the held command (its noise included) until the
+        # watchdog drives 0 V: judge what the loop does once the samples are back, from the
+        # higher of the setpoint and the speed it resumed at
+        after = velocity[first:first + settle]
+        reference = max(GAP_SETPOINT, velocity[first])
+        peaks.append(100.0 * (after.max() - reference) / GAP_SETPOINT)
+        lows.append(after.min())
+        print(f'gap {gap_ms:3d} ms: resumed at {velocity[first]:7.2f} rad/s, peak '
+              f'{after.max():7.2f} rad/s ({peaks[-1]:+.2f} % beyond {reference:.2f}), '
+              f'minimum {after.min():7.2f} rad/s')
+    assert max(peaks) < max_overshoot + margin, f'runaway after a gap: peaks {peaks} %'
+    assert min(lows) > -3.0 * RIG.tach_noise, f'reversed after a gap: minima {lows} rad/s'
+    column = COLUMN['sample_gaps']
+    # the gaps longer than max_gap_periods (10 periods, the default) were counted
+    assert states[-1, column] == sum(gap + 1 > 10 for gap in GAPS_MS)
+
+
 # ---- realtime: the sim backend and the serial bridge (emulator on a pty) -----------------
 REALTIME_RATE = 500.0  # Hz: what the serial bridge runs at in the lab test
 

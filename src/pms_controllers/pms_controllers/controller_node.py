@@ -14,15 +14,30 @@ and in ``lockstep`` (where the driver waits for exactly this answer), and with
 ``use_sim_time``: it never reads a clock, dt is the difference of consecutive sample stamps
 (integer nanoseconds, so wall-clock stamps lose no resolution). The first sample has no
 predecessor: its dt is the ``sample_period`` parameter (only the first integral increment
-i e dt depends on it, so a wrong hint costs one sample's worth of integral). A stamp older
-than the previous one (the driver restarted, a bag looped) resets the controller (integral
-and derivative history cleared, as at start-up) and uses ``sample_period`` again. A sample
-with the previous sample's stamp is a duplicate of a sample already answered and is
-ignored: answering it again would, in lockstep, answer the driver's next sample ahead of
-time and leave every later command one sample late. A sample that does not carry a
-complete, finite reading is refused and NOT answered: holding the last voltage without a
-measurement would be unsafe, and the driver's watchdog drives 0 V after its
-``command_timeout`` (in lockstep the driver steps on its ``lockstep_timeout``).
+i e dt depends on it, so a wrong hint costs one sample's worth of integral).
+
+Late and lost samples: the integral advances by at most ``max_integration_periods``
+sample periods of error per sample, and an interval longer than ``max_gap_periods``
+periods (the driver was descheduled, the bridge stalled, the link was lost) is a gap: the
+integral does not advance over it (and restarts from 0 when the sample's ``effort`` shows
+that the driver did not hold this controller's last command over the gap, e.g. its
+watchdog drove 0 V) and the derivative restarts (:class:`~pms_controllers.pid.GapLimits`);
+``~/state`` counts the gaps. The period is the ``sample_period`` parameter, so set it to
+the driver's (the launch files and the lab do); the node warns once when the samples come
+at a clearly different rate.
+
+A sample is never answered unless it is newer than the last one answered: a sample with
+the previous sample's stamp is a duplicate (answering it again would, in lockstep, answer
+the driver's next sample ahead of time and leave every later command one sample late), and
+one older than it is out of order (a stale sample, or a second driver on the topic). Both
+are refused and counted (``refused_samples``). Two samples in a row that are older than
+the last answered one but in order among themselves are a new time base (the driver
+restarted, a bag looped): the controller resets (integral and derivative history cleared,
+as at start-up) and answers from the second on, with ``sample_period`` as its first dt. A
+sample that does not carry a complete, finite reading is refused and NOT answered: holding
+the last voltage without a measurement would be unsafe, and the driver's watchdog drives
+0 V after its ``command_timeout`` (in lockstep the driver steps on its
+``lockstep_timeout``).
 
 Enable and disable
 ------------------
@@ -53,7 +68,8 @@ Every field of :class:`~pms_controllers.pid.PidGains` under its own name (``p``,
 ``d``, ``setpoint_weight``, ``derivative_setpoint_weight``,
 ``derivative_filter_time_constant``, ``u_clamp_min``, ``u_clamp_max``,
 ``antiwindup_strategy``, ``tracking_time_constant``, ``feedforward_gain``), and
-``setpoint``, ``enabled``, ``sample_period``; all changeable at runtime, SI units, ranges in
+``setpoint``, ``enabled``, ``sample_period``, ``max_integration_periods``,
+``max_gap_periods``; all changeable at runtime, SI units, ranges in
 the descriptors. A change is validated as a whole candidate ``PidGains`` in the on-set
 callback (refused with the reason, e.g. u_clamp_min >= u_clamp_max) and swapped in at the
 top of the next sample; the core keeps the output continuous (bumpless) when i > 0.
@@ -78,7 +94,9 @@ recorder gets every sample). ``layout.dim[0]`` has ``size`` = ``stride`` =
     10 measurement_rate  tachometer speed in the position loop [rad/s], nan in the
                          velocity loop
     11 dt [s]
-    12 enabled, 13 saturated, 14 integrating   1.0 or 0.0
+    12 enabled, 13 saturated, 14 integrating, 15 gap (dt over max_gap_periods)   1.0 or 0.0
+    16 sample_gaps       gaps so far [1]
+    17 refused_samples   samples refused so far (duplicate, out of order, no reading) [1]
 
 Why this type: common_interfaces has no message for a controller's state (control_msgs'
 JointControllerState belongs to ros2_control and is not a dependency here), and a custom
@@ -96,7 +114,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension, MultiArrayLayout
 
-from pms_controllers.pid import ANTIWINDUP_STRATEGIES, Pid, PidGains, PidState
+from pms_controllers.pid import ANTIWINDUP_STRATEGIES, GapLimits, Pid, PidGains, PidState
 from pms_driver import interface
 from pms_driver.node_tools import Param, ParameterBinding
 
@@ -109,7 +127,7 @@ GAIN_PARAMETERS = tuple(field.name for field in dataclasses.fields(PidGains))
 #: Meaning of ``~/state`` ``data[k]`` (see the module docstring for units).
 STATE_FIELDS = ('stamp', 'setpoint', 'measurement', 'error', 'p_term', 'i_term', 'd_term',
                 'feedforward_term', 'output', 'unsaturated_output', 'measurement_rate', 'dt',
-                'enabled', 'saturated', 'integrating')
+                'enabled', 'saturated', 'integrating', 'gap', 'sample_gaps', 'refused_samples')
 
 
 @dataclasses.dataclass(frozen=True)
@@ -174,7 +192,12 @@ def controller_params(loop: Loop) -> tuple[Param, ...]:
         Param('enabled', True, 'true: compute and command every sample; false: command 0 V '
               'once, then stop commanding'),
         Param('sample_period', 0.001, 'nominal sample period, the dt of the first sample '
-              '(later dt come from the sample stamps) [s]', limits=(1e-5, 1.0)),
+              '(later dt come from the sample stamps) and the unit of the gap limits [s]',
+              limits=(1e-5, 1.0)),
+        Param('max_integration_periods', 2.0, 'the integral advances by at most this many '
+              'sample periods of error per sample [sample periods]', limits=(1.0, 1000.0)),
+        Param('max_gap_periods', 10.0, 'a sample interval longer than this is a gap: integral '
+              'frozen, derivative restarted, counted [sample periods]', limits=(1.0, 1e6)),
     )
 
 
@@ -183,8 +206,15 @@ def gains_from(values: dict) -> PidGains:
     return PidGains(**{name: values[name] for name in GAIN_PARAMETERS})
 
 
-def _state_values(stamp: float, state: PidState) -> list[float]:
-    record = {'stamp': stamp, **state.as_dict()}
+def gap_limits_from(values: dict) -> GapLimits:
+    """Return the GapLimits [s] held in a parameter mapping (periods of sample_period)."""
+    period = values['sample_period']
+    return GapLimits(max_integration_dt=values['max_integration_periods'] * period,
+                     max_sample_gap=values['max_gap_periods'] * period)
+
+
+def _state_values(stamp: float, state: PidState, refused: int) -> list[float]:
+    record = {'stamp': stamp, **state.as_dict(), 'refused_samples': refused}
     return [float(record[name]) for name in STATE_FIELDS]
 
 
@@ -211,9 +241,13 @@ class ControllerNode(Node):
         self._params = ParameterBinding(self, params, validate=self._check,
                                         apply=self._apply)
         values = self._params.values
-        self._pid = Pid(gains_from(values), enabled=values['enabled'])
+        self._pid = Pid(gains_from(values), enabled=values['enabled'],
+                        gap_limits=gap_limits_from(values))
         self._setpoint = values['setpoint']
         self._last_stamp_ns: Optional[int] = None
+        self._behind_stamp_ns: Optional[int] = None  # an out-of-order sample refused last
+        self._refused = 0
+        self._period_check = _PeriodCheck()
         self._enable_pending = False
         self._zero_pending = False
         self._layout = MultiArrayLayout(dim=[MultiArrayDimension(
@@ -249,6 +283,11 @@ class ControllerNode(Node):
         """The active setpoint [rad/s or rad]."""
         return self._setpoint
 
+    @property
+    def refused_samples(self) -> int:
+        """Samples refused so far (duplicate, out of order, no finite reading) [1]."""
+        return self._refused
+
     # ---- parameters --------------------------------------------------------------------
     @staticmethod
     def _check(candidate: dict) -> None:
@@ -257,6 +296,8 @@ class ControllerNode(Node):
     def _apply(self, values: dict, changed: set) -> None:
         if changed & set(GAIN_PARAMETERS):
             self._pid.set_gains(gains_from(values))
+        if changed & {'sample_period', 'max_integration_periods', 'max_gap_periods'}:
+            self._pid.gap_limits = gap_limits_from(values)
         if 'setpoint' in changed:
             self._setpoint = values['setpoint']
         if 'enabled' in changed:
@@ -282,38 +323,78 @@ class ControllerNode(Node):
     def _on_sample(self, msg: JointState) -> None:
         sample = interface.read_joint_state(msg)
         if sample is None:
+            self._refused += 1
             self.get_logger().warning('refused a joint_states sample without a finite '
                                       'reading of the motor joint: not answered',
                                       throttle_duration_sec=1.0)
             return
         stamp, position, velocity, effort = sample
         stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-        if stamp_ns == self._last_stamp_ns:
-            self.get_logger().warning(f'duplicate sample at {stamp:.9f} s: already answered, '
-                                      'not answered again', throttle_duration_sec=1.0)
+        dt = self._interval(stamp_ns, stamp)
+        if dt is None:
+            self._refused += 1
             return
-        dt = self._interval(stamp_ns)
         if self._enable_pending:
             self._pid.enable(output=effort)
             self._enable_pending = self._zero_pending = False
         measurement, rate = self.measure(position, velocity)
-        output = self._pid.step(self._setpoint, measurement, dt, measurement_rate=rate)
+        output = self._pid.step(self._setpoint, measurement, dt, measurement_rate=rate,
+                                applied=effort)
         if self._pid.enabled:
             self._command_pub.publish(Float64(data=output))
         elif self._zero_pending:
             self._command_pub.publish(Float64(data=0.0))
             self._zero_pending = False
         self._state_pub.publish(Float64MultiArray(
-            layout=self._layout, data=_state_values(stamp, self._pid.state)))
+            layout=self._layout, data=_state_values(stamp, self._pid.state, self._refused)))
 
-    def _interval(self, stamp_ns: int) -> float:
-        """Return dt [s] since the previous sample; the nominal period after a restart."""
-        last, self._last_stamp_ns = self._last_stamp_ns, stamp_ns
-        if last is not None and stamp_ns > last:
-            return (stamp_ns - last) * 1e-9
-        if last is not None:
+    def _interval(self, stamp_ns: int, stamp: float) -> Optional[float]:
+        """Return dt [s] since the last answered sample, or None to refuse this one."""
+        last = self._last_stamp_ns
+        if last is None or stamp_ns > last:
+            self._last_stamp_ns, self._behind_stamp_ns = stamp_ns, None
+            if last is None:
+                return self._params['sample_period']
+            dt = (stamp_ns - last) * 1e-9
+            warning = self._period_check.add(dt, self._params['sample_period'])
+            if warning:
+                self.get_logger().warning(warning)
+            return dt
+        if stamp_ns == last:
+            self.get_logger().warning(f'duplicate sample at {stamp:.9f} s: already answered, '
+                                      'not answered again', throttle_duration_sec=1.0)
+            return None
+        behind, self._behind_stamp_ns = self._behind_stamp_ns, stamp_ns
+        if behind is not None and stamp_ns > behind:
             self.get_logger().warning(
-                f'sample time went back by {(last - stamp_ns) * 1e-9:.6g} s (driver restarted?):'
-                ' controller reset')
+                f'sample time went back by {(last - stamp_ns) * 1e-9:.6g} s for two samples in '
+                'a row (driver restarted?): controller reset')
             self._pid.reset()
-        return self._params['sample_period']
+            self._last_stamp_ns, self._behind_stamp_ns = stamp_ns, None
+            return self._params['sample_period']
+        self.get_logger().warning(
+            f'out-of-order sample at {stamp:.9f} s, {(last - stamp_ns) * 1e-9:.6g} s older than '
+            'the last answered one: not answered', throttle_duration_sec=1.0)
+        return None
+
+
+class _PeriodCheck:
+    """Warns once when the measured sample interval differs clearly from ``sample_period``."""
+
+    SAMPLES = 200
+
+    def __init__(self) -> None:
+        self._intervals: list[float] = []
+
+    def add(self, dt: float, period: float) -> Optional[str]:
+        """Record one interval [s]; return the warning once, else None."""
+        if len(self._intervals) >= self.SAMPLES:
+            return None
+        self._intervals.append(dt)
+        if len(self._intervals) < self.SAMPLES:
+            return None
+        median = sorted(self._intervals)[self.SAMPLES // 2]
+        if abs(median - period) <= 0.25 * period:
+            return None
+        return (f'samples arrive every {median:.6g} s but sample_period is {period:.6g} s: set '
+                "sample_period to the driver's period (it scales the gap limits)")

@@ -31,7 +31,11 @@ from typing import Optional
 
 from pms_controllers.errors import GainsError, InputError
 
-__all__ = ['ANTIWINDUP_STRATEGIES', 'PidGains', 'PidState', 'Pid']
+__all__ = ['ANTIWINDUP_STRATEGIES', 'GapLimits', 'PidGains', 'PidState', 'Pid']
+
+#: Largest difference [V] between the last output and the applied voltage reported for the
+#: same interval that still means "the plant got the last output" (the DAC resolution).
+_APPLIED_TOLERANCE = 1e-3
 
 #: Accepted values of ``PidGains.antiwindup_strategy`` (the ros2_controllers names).
 ANTIWINDUP_STRATEGIES = ('back_calculation', 'conditional_integration', 'none')
@@ -134,6 +138,42 @@ class PidGains:
         return self.p / self.i
 
 
+@dataclasses.dataclass(frozen=True)
+class GapLimits:
+    """How :meth:`Pid.step` treats a long sample interval (a late or lost sample).
+
+    Backward Euler charges the error of one sample over the whole interval before it: after
+    a 50 ms gap in the samples, the tachometer ripple and noise of that one sample (a few
+    rad/s) become a step of the integral worth tens of normal samples, and the loop
+    overshoots by 20-30 %. So the integral advances by at most ``max_integration_dt`` of
+    error per sample, and an interval longer than ``max_sample_gap`` is a gap: the
+    integral does not advance over it, and the derivative restarts from this sample. The
+    integral keeps its value (the voltage that held the loop before the gap) while the
+    plant got the last output over the gap; when the step is told that the plant received
+    something else (``applied``: the driver's watchdog dropped to 0 V, it was disabled),
+    the motor has coasted away from that operating point and the integral restarts from
+    0, as at start-up: the loop then recovers as the designed step response does.
+
+    Parameters
+    ----------
+    max_integration_dt : float
+        Longest interval the integral and the back-calculation act over [s], > 0; inf for
+        no limit.
+    max_sample_gap : float
+        Intervals longer than this are gaps [s], > 0; inf for none.
+    """
+
+    max_integration_dt: float = math.inf
+    max_sample_gap: float = math.inf
+
+    def validate(self) -> None:
+        """Raise GainsError naming the field unless both limits are positive (or inf)."""
+        for name in ('max_integration_dt', 'max_sample_gap'):
+            value = getattr(self, name)
+            if not value > 0.0:
+                raise GainsError(name, f'must be > 0 [s] (inf for no limit), got {value!r}')
+
+
 def _number(gains: PidGains, name: str) -> float:
     value = getattr(gains, name)
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
@@ -169,6 +209,10 @@ class PidState:
     integrating : bool
         The integral advanced by i e dt this sample (False while conditional integration
         holds it, on the first sample after enable, with i == 0, or when disabled).
+    gap : bool
+        ``dt`` exceeded :attr:`GapLimits.max_sample_gap`: the integral was frozen.
+    sample_gaps : int
+        Gaps since the controller was created [1].
     """
 
     enabled: bool = False
@@ -185,6 +229,8 @@ class PidState:
     output: float = 0.0
     saturated: bool = False
     integrating: bool = False
+    gap: bool = False
+    sample_gaps: int = 0
 
     def as_dict(self) -> dict[str, float | bool]:
         """Return the fields as a plain mapping (field order as declared)."""
@@ -200,13 +246,17 @@ class Pid:
         Initial gains; validated here.
     enabled : bool
         Start enabled (default) or disabled (``step`` returns the hold voltage 0 V).
+    gap_limits : GapLimits
+        How long intervals are treated (default: no limits); validated here.
 
     Notes
     -----
-    Integration is backward Euler: the integral first advances by i e dt, then the
-    output is formed; back-calculation then pulls the integral by min(dt / Tt, 1) times
-    (output - unsaturated output). Conditional integration skips the advance when the
-    output would be clamped and the advance pushes further into the clamp.
+    Integration is backward Euler: the integral first advances by i e h, then the
+    output is formed; back-calculation then pulls the integral by min(h / Tt, 1) times
+    (output - unsaturated output). h is dt bounded by ``gap_limits.max_integration_dt``;
+    over a gap (dt > ``gap_limits.max_sample_gap``) the integral does not advance.
+    Conditional integration skips the advance when the output would be clamped and the
+    advance pushes further into the clamp.
 
     The integral is stored in volts (a sum of i e dt), so a change of ``i`` never moves
     the output. A change of ``p``, ``setpoint_weight`` or ``feedforward_gain`` is made
@@ -228,9 +278,13 @@ class Pid:
     (1.243, 0.245)
     """
 
-    def __init__(self, gains: PidGains, *, enabled: bool = True) -> None:
+    def __init__(self, gains: PidGains, *, enabled: bool = True,
+                 gap_limits: GapLimits = GapLimits()) -> None:
         gains.validate()
+        gap_limits.validate()
         self._gains = gains
+        self._gap_limits = gap_limits
+        self._sample_gaps = 0
         self._pending: Optional[PidGains] = None
         self._enabled = enabled
         self._hold_output = 0.0
@@ -249,6 +303,16 @@ class Pid:
     def pending_gains(self) -> Optional[PidGains]:
         """Gains accepted by :meth:`set_gains` and not yet applied, or None."""
         return self._pending
+
+    @property
+    def gap_limits(self) -> GapLimits:
+        """How long sample intervals are treated."""
+        return self._gap_limits
+
+    @gap_limits.setter
+    def gap_limits(self, limits: GapLimits) -> None:
+        limits.validate()
+        self._gap_limits = limits
 
     @property
     def enabled(self) -> bool:
@@ -320,7 +384,7 @@ class Pid:
         self._state = PidState(enabled=self._enabled)
 
     def step(self, setpoint: float, measurement: float, dt: float, *,
-             measurement_rate: Optional[float] = None) -> float:
+             measurement_rate: Optional[float] = None, applied: Optional[float] = None) -> float:
         """Advance one sample and return the clamped output [V].
 
         Parameters
@@ -334,6 +398,10 @@ class Pid:
         measurement_rate : float, optional
             Measured dy/dt [unit per s] (the tachometer speed in the position loop); when
             given, the derivative uses it instead of a difference quotient of y.
+        applied : float, optional
+            The voltage the plant received over the interval that ends now [V] (the
+            driver's joint_states effort); after a gap over which it differs from the last
+            output, the integral restarts from 0.
 
         Returns
         -------
@@ -346,7 +414,7 @@ class Pid:
             dt < 0 or a non-finite input; the controller state is unchanged.
         """
         for name, value in (('dt', dt), ('setpoint', setpoint), ('measurement', measurement),
-                            ('measurement_rate', measurement_rate)):
+                            ('measurement_rate', measurement_rate), ('applied', applied)):
             if value is not None and not math.isfinite(value):
                 raise InputError(f'{name} must be finite, got {value!r}: sample refused, '
                                  'controller state unchanged')
@@ -358,6 +426,13 @@ class Pid:
         if self._pending is not None:
             self._swap_gains(self._pending)
         gains = self._gains
+        gap = dt > self._gap_limits.max_sample_gap
+        if gap:
+            self._sample_gaps += 1
+            self._last = None  # the derivative restarts from this sample
+            if applied is not None and abs(applied - self._state.output) > _APPLIED_TOLERANCE:
+                self._integral = 0.0  # the plant was not driven by this law: a fresh start
+        h = min(dt, self._gap_limits.max_integration_dt)
         r, y = float(setpoint), float(measurement)
         error = r - y
         p_term = gains.p * (gains.setpoint_weight * r - y)
@@ -367,14 +442,14 @@ class Pid:
         integrating = False
         if not self._enabled:
             self._publish(gains, dt, r, y, measurement_rate, p_term, d_term, ff_term,
-                          self._hold_output, integrating)
+                          self._hold_output, integrating, gap)
             return self._state.output
         if self._start_output is not None:
             start = min(max(self._start_output, gains.u_clamp_min), gains.u_clamp_max)
             self._integral = start - p_term - d_term - ff_term if gains.i > 0.0 else 0.0
             self._start_output = None
-        elif gains.i > 0.0:
-            increment = gains.i * error * dt
+        elif gains.i > 0.0 and not gap:
+            increment = gains.i * error * h
             if gains.antiwindup_strategy == 'conditional_integration':
                 trial = p_term + self._integral + increment + d_term + ff_term
                 if ((trial > gains.u_clamp_max and increment > 0.0)
@@ -384,12 +459,12 @@ class Pid:
             self._integral += increment
         unsaturated = p_term + self._integral + d_term + ff_term
         output = min(max(unsaturated, gains.u_clamp_min), gains.u_clamp_max)
-        if gains.antiwindup_strategy == 'back_calculation' and gains.i > 0.0:
+        if gains.antiwindup_strategy == 'back_calculation' and gains.i > 0.0 and not gap:
             tracking = gains.effective_tracking_time_constant
-            weight = 1.0 if tracking <= dt else dt / tracking
+            weight = 1.0 if tracking <= h else h / tracking
             self._integral += weight * (output - unsaturated)
         self._publish(gains, dt, r, y, measurement_rate, p_term, d_term, ff_term,
-                      unsaturated, integrating)
+                      unsaturated, integrating, gap)
         return self._state.output
 
     def _swap_gains(self, new: PidGains) -> None:
@@ -424,11 +499,11 @@ class Pid:
 
     def _publish(self, gains: PidGains, dt: float, r: float, y: float,
                  rate: Optional[float], p_term: float, d_term: float, ff_term: float,
-                 unsaturated: float, integrating: bool) -> None:
+                 unsaturated: float, integrating: bool, gap: bool) -> None:
         output = min(max(unsaturated, gains.u_clamp_min), gains.u_clamp_max)
         self._state = PidState(
             enabled=self._enabled, dt=dt, setpoint=r, measurement=y,
             measurement_rate=math.nan if rate is None else float(rate), error=r - y,
             p_term=p_term, i_term=self._integral, d_term=d_term, feedforward_term=ff_term,
             unsaturated_output=unsaturated, output=output, saturated=output != unsaturated,
-            integrating=integrating)
+            integrating=integrating, gap=gap, sample_gaps=self._sample_gaps)

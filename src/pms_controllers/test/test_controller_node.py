@@ -83,6 +83,13 @@ class Harness:
                               message=f'the answer to sample {k}')
         return self.commands[-1] if answered else None
 
+    def refuse(self, k, **reading):
+        """Publish sample k and wait until the node has refused it."""
+        refused = self.node.refused_samples + 1
+        self.publish(k, **reading)
+        self.probe.spin_until(lambda: self.node.refused_samples >= refused, timeout=10.0,
+                              message=f'sample {k} to be refused')
+
     def set_setpoint(self, value):
         """Publish a setpoint and wait until the node holds it (or refused it)."""
         self._setpoints.publish(Float64(data=value))
@@ -251,7 +258,7 @@ def test_disable_enable_disable_between_samples_still_commands_zero_once(make_no
 def test_sample_without_a_finite_reading_is_not_answered(make_node):
     harness = make_node('velocity', setpoint=50.0, **PI)
     harness.send(0, velocity=0.0)
-    harness.publish(1, velocity=math.nan)
+    harness.refuse(1, velocity=math.nan)
     harness.send(2, velocity=0.0)  # in order after the refused one
     assert len(harness.commands) == 2 and len(harness.states) == 2
     assert harness.states[-1][COLUMN['dt']] == pytest.approx(2 * DT)
@@ -261,7 +268,7 @@ def test_a_duplicate_sample_is_answered_once(make_node):
     harness = make_node('velocity', setpoint=50.0, **PI)
     harness.send(0, velocity=0.0)
     harness.send(1, velocity=5.0)
-    harness.publish(1, velocity=5.0)
+    harness.refuse(1, velocity=5.0)
     harness.send(2, velocity=9.0)  # in order after the duplicate
     assert len(harness.commands) == 3 and len(harness.states) == 3
     assert harness.states[-1][COLUMN['dt']] == pytest.approx(DT)
@@ -272,7 +279,49 @@ def test_time_going_back_resets_the_controller(make_node):
     first = harness.send(0, velocity=0.0)
     for k in range(1, 30):
         harness.send(k, velocity=10.0)
-    assert harness.send(0, velocity=0.0) == first  # the driver restarted: a fresh start
+    harness.refuse(0, velocity=0.0)  # older than sample 29: out of order
+    # the second older sample in order after it: the driver restarted, a fresh start
+    assert harness.send(1, velocity=0.0) == first
+    assert len(harness.commands) == 31
+    assert harness.states[-1][COLUMN['refused_samples']] == 1.0
+
+
+def test_an_out_of_order_sample_is_not_answered(make_node):
+    harness = make_node('velocity', setpoint=50.0, **PI)
+    for k in range(10):
+        harness.send(k, velocity=10.0)
+    harness.refuse(5, velocity=80.0)  # stale: older than sample 9
+    output = harness.send(10, velocity=10.0)
+    assert len(harness.commands) == 11 and len(harness.states) == 11
+    assert harness.states[-1][COLUMN['dt']] == pytest.approx(DT)
+    assert harness.states[-1][COLUMN['refused_samples']] == 1.0
+    assert harness.states[-1][COLUMN['measurement']] == 10.0  # built on sample 10
+    assert output == harness.commands[-1]
+
+
+def test_gap_limits_follow_the_sample_period(make_node):
+    harness = make_node('velocity', setpoint=50.0, **PI)
+    limits = harness.node._pid.gap_limits
+    assert (limits.max_integration_dt, limits.max_sample_gap) == pytest.approx((2 * DT, 10 * DT))
+    assert harness.set(sample_period=0.002, max_gap_periods=4.0)[0].successful
+    limits = harness.node._pid.gap_limits
+    assert (limits.max_integration_dt, limits.max_sample_gap) == pytest.approx((0.004, 0.008))
+    result, = harness.set(max_integration_periods=0.5)
+    assert not result.successful and 'max_integration_periods' in result.reason
+
+
+def test_a_gap_freezes_the_integral_and_is_counted(make_node):
+    harness = make_node('velocity', setpoint=50.0, **PI)
+    for k in range(5):
+        harness.send(k, velocity=40.0)
+    before = harness.states[-1][COLUMN['i_term']]
+    # 51 periods later, a gap over which the driver held the last command
+    harness.send(5 + 50, velocity=45.0, effort=harness.commands[-1])
+    state = harness.states[-1]
+    assert state[COLUMN['sample_gaps']] == 1.0 and state[COLUMN['i_term']] == before
+    harness.send(5 + 50 + 3, velocity=45.0, effort=harness.commands[-1])  # 2 of 3 periods
+    assert harness.states[-1][COLUMN['i_term']] - before == pytest.approx(
+        PI['i'] * 5.0 * 2 * DT)
 
 
 # ---- launch files -------------------------------------------------------------------------
@@ -367,4 +416,4 @@ def test_control_launch_sets_only_controller_parameters(loop):
 def test_state_layout_labels_every_field():
     assert len(set(STATE_FIELDS)) == len(STATE_FIELDS)
     pid_fields = {field.name for field in dataclasses.fields(Pid(PidGains()).state)}
-    assert set(STATE_FIELDS) - {'stamp'} == pid_fields
+    assert set(STATE_FIELDS) - {'stamp', 'refused_samples'} == pid_fields

@@ -8,7 +8,7 @@ import pytest
 
 from pms_controllers.design import FirstOrderPlant, simulate_discrete
 from pms_controllers.errors import GainsError, InputError
-from pms_controllers.pid import Pid, PidGains
+from pms_controllers.pid import GapLimits, Pid, PidGains
 from pms_sim.first_order import FirstOrderModel
 
 #: Ideal first-order model of the PMS (SPEC section 1): k [rad/s per V], tau [s].
@@ -311,3 +311,45 @@ def test_no_antiwindup_keeps_integrating_while_saturated():
                          ids=['float32', 'int64', 'int'])
 def test_numeric_types_are_accepted(value):
     PidGains(p=value, i=value).validate()
+
+
+def test_integration_over_a_late_sample_is_bounded():
+    pid = Pid(PidGains(p=0.0, i=2.0), gap_limits=GapLimits(max_integration_dt=0.002))
+    pid.step(1.0, 0.0, 0.001)
+    pid.step(1.0, 0.0, 0.050)  # 50 ms late: integrates 2 ms of error
+    assert pid.state.i_term == pytest.approx(2.0 * (0.001 + 0.002))
+    assert not pid.state.gap
+
+
+def test_a_gap_freezes_the_integral_restarts_the_derivative_and_is_counted():
+    pid = Pid(PidGains(p=0.0, i=2.0, d=0.01),
+              gap_limits=GapLimits(max_integration_dt=0.002, max_sample_gap=0.01))
+    pid.step(1.0, 0.0, 0.001)
+    integral = pid.state.i_term
+    pid.step(1.0, 0.5, 0.020)
+    assert pid.state.gap and pid.state.sample_gaps == 1
+    assert pid.state.i_term == integral and not pid.state.integrating
+    assert pid.state.d_term == 0.0  # no difference quotient across the gap
+    pid.step(1.0, 0.5, 0.001)
+    assert pid.state.i_term == pytest.approx(integral + 2.0 * 0.5 * 0.001)
+    assert pid.state.sample_gaps == 1
+
+
+@pytest.mark.parametrize('field', ['max_integration_dt', 'max_sample_gap'])
+@pytest.mark.parametrize('value', [0.0, -1.0, math.nan])
+def test_invalid_gap_limits_name_the_field(field, value):
+    with pytest.raises(GainsError, match=field):
+        Pid(PidGains(), gap_limits=GapLimits(**{field: value}))
+
+
+def test_after_a_gap_without_the_last_output_the_integral_restarts():
+    gaps = GapLimits(max_integration_dt=0.002, max_sample_gap=0.01)
+    held, dropped = (Pid(PidGains(p=0.01, i=2.0), gap_limits=gaps) for _ in range(2))
+    for pid in (held, dropped):
+        for _ in range(20):
+            pid.step(100.0, 99.0, 0.001)
+    integral = held.state.i_term
+    held.step(100.0, 98.0, 0.2, applied=held.output)  # the driver held the last output
+    assert held.state.i_term == integral
+    dropped.step(100.0, 40.0, 0.2, applied=0.0)  # its watchdog drove 0 V: start afresh
+    assert dropped.state.i_term == 0.0 and dropped.output == pytest.approx(0.01 * 60.0)

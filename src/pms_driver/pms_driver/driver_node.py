@@ -73,6 +73,9 @@ DRIVER_PARAMS = (
     Param('preset', 'virtual_pms', 'sim: simulator preset (ideal = Table 1 exactly)',
           choices=tuple(sorted(PRESETS)), read_only=True),
     Param('seed', 0, 'sim: tachometer noise seed [1]', limits=(0, 2**31 - 1), read_only=True),
+    Param('inject_sample_gap', 0, 'fault injection: setting it to N at run time leaves the '
+          'next N samples unpublished (the motor runs on with the held command and the '
+          'watchdog), a gap of N periods in joint_states [samples]', limits=(0, 100_000)),
 )
 
 
@@ -198,6 +201,7 @@ class DriverNode(Node):
         self._last_miss = ''
         self._faults_reported = 0
         self._time_ns = 0
+        self._samples_to_skip = 0
         self._diag_mark = (time.monotonic(), 0)
         self.create_timer(1.0, self._publish_diagnostics)
         try:
@@ -252,6 +256,10 @@ class DriverNode(Node):
 
     def _apply_driver(self, values: dict, changed: set) -> None:
         self._gate.limits = self._limits(values)
+        if 'inject_sample_gap' in changed:
+            self._samples_to_skip = values['inject_sample_gap']
+            self.get_logger().warning(f'fault injection: the next {self._samples_to_skip} '
+                                      'samples are not published')
         if 'rate_hz' in changed:
             self._period_ns = round(1e9 / values['rate_hz'])
             if isinstance(self._backend, SimBackend):
@@ -354,12 +362,18 @@ class DriverNode(Node):
 
     def _advance_lockstep(self) -> None:
         self._awaiting = False
-        self._backend.apply(self._gate.select(now=self._now()))
-        self._sample = self._backend.sample()
-        self._time_ns += self._period_ns
+        self._step_lockstep()
+        while self._samples_to_skip > 0:  # an injected gap: step on without publishing
+            self._samples_to_skip -= 1
+            self._step_lockstep()
         self._publish_sample(self._sample)
         self._awaiting = True
         self._wait_timer.reset()
+
+    def _step_lockstep(self) -> None:
+        self._backend.apply(self._gate.select(now=self._now()))
+        self._sample = self._backend.sample()
+        self._time_ns += self._period_ns
 
     # ---- realtime engine ---------------------------------------------------------------
     def _realtime_loop(self) -> None:
@@ -386,7 +400,10 @@ class DriverNode(Node):
             except BackendError as error:
                 self._on_fault(error)
                 continue
-            self._publish_realtime(self._sample)
+            if self._samples_to_skip > 0:  # an injected gap
+                self._samples_to_skip -= 1
+            else:
+                self._publish_realtime(self._sample)
             self._apply_realtime(self._gate.select(now=self._now()))
 
     def _publish_realtime(self, sample: Sample) -> None:
