@@ -1,5 +1,9 @@
-"""Node plumbing shared by every PMS node: parameter declaration and validation, main(),
-and a service call that survives a lost response (:func:`call_service`).
+"""Node plumbing shared by every PMS node: parameters, main(), start-up checks, services.
+
+Parameter declaration and validation (:class:`Param`, :class:`ParameterBinding`), the
+main loop of every node (:func:`run_node`: local discovery by default, one-line start-up
+errors, clean Ctrl-C), and a service call that survives a lost response
+(:func:`call_service`).
 
 Each node lists its parameters once as :class:`Param` records; :class:`ParameterBinding`
 declares them with descriptors (description with unit, range, read-only), validates every
@@ -12,6 +16,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
+import re
 import signal
 import sys
 import threading
@@ -19,19 +25,117 @@ import time
 from typing import Any, Callable, Sequence
 
 import rclpy
+import yaml
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
 from rclpy.exceptions import ParameterException
 from rclpy.client import Client
 from rclpy.executors import Executor, ExternalShutdownException
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
-__all__ = ['Param', 'ParameterBinding', 'StartupError', 'call_service', 'run_node']
+__all__ = ['Param', 'ParameterBinding', 'StartupError', 'UsageError', 'call_service',
+           'default_to_local_discovery', 'parameter_files', 'check_parameter_file',
+           'run_node']
+
+#: Exit code of a node whose command line or parameter file is unusable (as argparse's).
+USAGE_EXIT = 2
 
 
 class StartupError(Exception):
     """A node cannot start (bad parameter, missing backend): one line for the user."""
+
+
+class UsageError(StartupError):
+    """The command line or a parameter file is unusable: one line, exit code 2."""
+
+
+def default_to_local_discovery(environ: dict = os.environ) -> str:
+    """Keep DDS discovery on this machine unless the user chose a range; say which.
+
+    A teaching lab runs many rigs and student PCs on one network, often all on domain 0:
+    with the DDS default (subnet multicast) every rig's driver would hear every student's
+    controller. So an unset ``ROS_AUTOMATIC_DISCOVERY_RANGE`` becomes ``LOCALHOST``
+    (before ``rclpy.init``, which reads it); an explicit value (``SUBNET`` for a multi-PC
+    rig, with ``ROS_STATIC_PEERS``) is respected.
+
+    Returns
+    -------
+    str
+        One line for the start-up log.
+    """
+    key = 'ROS_AUTOMATIC_DISCOVERY_RANGE'
+    if environ.get(key, '') == '':
+        environ[key] = 'LOCALHOST'
+        return (f'discovery: this machine only ({key} was unset, now LOCALHOST; set it to '
+                'SUBNET to reach other machines)')
+    return f'discovery: {key}={environ[key]}, ROS_DOMAIN_ID={environ.get("ROS_DOMAIN_ID", "0")}'
+
+
+def parameter_files(args: Sequence[str]) -> list[str]:
+    """Return the ``--params-file`` paths among the ROS arguments of a command line."""
+    files, ros = [], False
+    for index, arg in enumerate(args):
+        if arg == '--ros-args':
+            ros = True
+        elif arg == '--':
+            ros = False
+        elif ros and arg == '--params-file' and index + 1 < len(args):
+            files.append(args[index + 1])
+    return files
+
+
+def check_parameter_file(path: str) -> dict:
+    """Read a ROS parameter file; return its mapping of node keys to entries.
+
+    rcl accepts an empty file, or one of comments only, silently, and the node would start
+    on its defaults (a controller with p = i = 0): that is refused here, as is anything
+    that is not a mapping of node names to ``ros__parameters`` mappings.
+
+    Raises
+    ------
+    UsageError
+        The file is missing, unreadable, not YAML, empty, or not a parameter file.
+    """
+    try:
+        with open(path, 'rb') as stream:
+            data = yaml.safe_load(stream)
+    except OSError as error:
+        raise UsageError(f'--params-file {path}: {error.strerror}') from None
+    except (yaml.YAMLError, UnicodeDecodeError) as error:
+        raise UsageError(f'--params-file {path}: not valid YAML: '
+                         f'{" ".join(str(error).split())}') from None
+    if data is None:
+        raise UsageError(f'--params-file {path}: the file is empty')
+    if not isinstance(data, dict) or not all(
+            isinstance(entry, dict) and isinstance(entry.get('ros__parameters'), dict)
+            for entry in data.values()):
+        raise UsageError(f'--params-file {path}: not a ROS parameter file (expected '
+                         '"<node name>: {ros__parameters: {name: value}}")')
+    return data
+
+
+def _key_matches(key: str, fully_qualified_name: str) -> bool:
+    """Whether a parameter-file node key (``/**``, ``/ns/node``, ``node``, wildcards) names
+    the node, with rcl's rules: ``*`` is one name token, ``/**`` any number of them."""
+    key = key if key.startswith('/') else '/' + key
+    pattern = ''
+    for part in re.split(r'(/\*\*|\*)', key):
+        if part == '/**':
+            pattern += '(/[^/]+)*'
+        elif part == '*':
+            pattern += '[^/]+'
+        else:
+            pattern += re.escape(part)
+    return re.fullmatch(pattern, fully_qualified_name) is not None
+
+
+def _rcl_error_line(error: Exception) -> str:
+    """The user's part of an rcl argument error, without rcl's source locations."""
+    text = ' '.join(str(error).split())
+    text = re.sub(r',? at /\S+:\d+', '', text).replace('failed to initialize rcl: ', '')
+    return text.replace('Error: error not set', 'no value after :=').rstrip(' .,')
 
 
 @dataclasses.dataclass(frozen=True)
@@ -169,11 +273,17 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None, *,
         Builds the node (after ``rclpy.init``). A node that ends by itself sets its
         ``exit_code`` attribute (None while running); ``on_exit()`` is called if it has one.
     args : list of str, optional
-        Command-line arguments (``--ros-args ...``).
+        Command-line arguments (``--ros-args ...``); default ``sys.argv``.
     events_executor : bool
         Spin with ``rclpy.experimental.EventsExecutor`` (about 3x faster per message)
         instead of the SingleThreadedExecutor. It is spun with ``spin_once`` in a loop:
         its ``spin()`` does not return on SIGINT in this rclpy.
+
+    Discovery stays on this machine unless ``ROS_AUTOMATIC_DISCOVERY_RANGE`` says
+    otherwise (:func:`default_to_local_discovery`). Before anything starts, every
+    ``--params-file`` is checked (:func:`check_parameter_file`), and after the node is
+    built, that one of them has an entry for it; a malformed ``-p`` or parameter file is
+    one line on stderr and exit code 2, never a traceback.
 
     SIGINT and SIGTERM end the spin loop; the context stays valid until ``on_exit()`` has
     run, so a node can still publish on the way out (the driver drives 0 V, the experiment
@@ -183,17 +293,29 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None, *,
     Returns
     -------
     int
-        The node's exit code, 0 after Ctrl-C, or 1 when it could not start (the reason is
-        printed on one line).
+        The node's exit code, 0 after Ctrl-C, 2 for an unusable command line or parameter
+        file, or 1 when it could not start (the reason is printed on one line).
     """
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stop = threading.Event()
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, lambda *_: stop.set())
+    argv = list(sys.argv if args is None else args)
+    discovery = default_to_local_discovery()
     node = None
     code = 0
     try:
+        files = {path: check_parameter_file(path) for path in parameter_files(argv)}
+        try:
+            rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+        except _rclpy.RCLError as error:
+            raise UsageError(_rcl_error_line(error)) from None
+        stop = threading.Event()
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(signum, lambda *_: stop.set())
         node = factory()
+        node.get_logger().info(discovery)
+        name = node.get_fully_qualified_name()
+        for path, data in files.items():
+            if not any(_key_matches(key, name) for key in data):
+                raise UsageError(f'--params-file {path}: no entry for node {name} (its keys: '
+                                 f'{", ".join(map(str, data))}; use "{name}:" or "/**:")')
         if events_executor:
             from rclpy.experimental import EventsExecutor
             executor = EventsExecutor()
@@ -207,7 +329,7 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None, *,
         pass
     except StartupError as error:
         print(f'error: {error}', file=sys.stderr, flush=True)
-        code = 1
+        code = USAGE_EXIT if isinstance(error, UsageError) else 1
     finally:
         if node is not None:
             on_exit = getattr(node, 'on_exit', None)
