@@ -9,9 +9,16 @@ Time modes
 ----------
 ``realtime``: a dedicated thread ticks at ``rate_hz`` on absolute deadlines (no drift); a
 tick that starts a whole period late is an overrun and is counted, the schedule skips
-ahead. A command is applied as soon as it arrives (a hardware DAC changes then; the sim
-backend holds it over the whole interval that ends at the next tick), and the watchdog is
-checked at every tick. A sample the device misses (``SampleMissed``) is counted and not
+ahead. Only that thread touches the device: the command callback just hands the newest
+command over (:class:`~pms_driver.safety.CommandGate`) and wakes the thread, which applies
+the first command of each period as soon as it arrives (a hardware DAC changes then; the
+sim backend holds it over the whole interval that ends at the next tick) and any later
+one at the next tick, newest wins. So a flood of commands from any node on the domain
+costs the tick at most one extra apply per period; it is counted (``command_rate_hz``,
+``commands_superseded``) and reported as WARN above four commands per sample. The
+interpreter's thread switch interval is cut to 0.2 ms so that a busy executor thread
+cannot hold the timing thread off for the default 5 ms. The watchdog is checked at every
+tick. A sample the device misses (``SampleMissed``) is counted and not
 published, and the command stays; any other device error is a fault: 0 V, the command
 forgotten until a new one, reconnection left to the backend.
 ``lockstep`` (sim only): publish sample k and /clock, wait for the command answering it
@@ -23,10 +30,21 @@ is asymmetric: a reader this writer has matched may not have matched the writer 
 gets the writer's history once it has, but a fast lockstep run would push early samples
 out of the 100-deep history first. An acknowledgement proves the match.) Stamps are sample
 time from 0 s; nodes with ``use_sim_time`` follow /clock.
+
+One commander
+-------------
+With ``single_commander`` (the default) the driver tells the writers of voltage_command
+apart by their DDS sequence numbers (:class:`~pms_driver.safety.CommanderMonitor`). When a
+second one commands within ``commander_window`` of another (an experiment and a
+controller, or a second student's controller on the same domain), it holds 0 V, reports
+ERROR in /diagnostics naming the nodes that publish voltage_command, and takes commands
+again once only one has been commanding for ``commander_window``, or after ``~/enable``.
 """
 
 from __future__ import annotations
 
+import math
+import sys
 import threading
 import time
 
@@ -42,8 +60,9 @@ from pms_driver import interface
 from pms_driver.backend import Backend, Sample
 from pms_driver.comedi_backend import ComediBackend
 from pms_driver.errors import BackendError, DriverError, SampleMissed
-from pms_driver.node_tools import Param, ParameterBinding, StartupError, run_node
-from pms_driver.safety import CommandGate, SafetyLimits
+from pms_driver.node_tools import (MessageInfoCallback, Param, ParameterBinding, StartupError,
+                                   run_node)
+from pms_driver.safety import CommandGate, CommanderMonitor, SafetyLimits
 from pms_driver.serial_backend import SerialBackend
 from pms_driver.sim_backend import SimBackend
 from pms_sim.errors import ParameterError
@@ -55,6 +74,10 @@ BACKENDS = {'sim': SimBackend, 'serial': SerialBackend, 'comedi': ComediBackend}
 
 #: Wall time after which a missing acknowledgement of sample 0 is warned about [s].
 _ACK_WARNING = 5.0
+#: Commands per sample above which /diagnostics reports a flood (WARN) [1].
+_FLOOD_RATIO = 4.0
+#: Thread switch interval of a realtime driver [s] (CPython's default is 5 ms).
+_SWITCH_INTERVAL = 2e-4
 
 DRIVER_PARAMS = (
     Param('backend', 'sim', 'motor backend: sim (virtual PMS), serial (bridge), comedi (DAQ)',
@@ -73,6 +96,10 @@ DRIVER_PARAMS = (
     Param('preset', 'virtual_pms', 'sim: simulator preset (ideal = Table 1 exactly)',
           choices=tuple(sorted(PRESETS)), read_only=True),
     Param('seed', 0, 'sim: tachometer noise seed [1]', limits=(0, 2**31 - 1), read_only=True),
+    Param('single_commander', True, 'hold 0 V while more than one node publishes '
+          'voltage_command within commander_window'),
+    Param('commander_window', 0.5, 'a writer that commanded within this time still counts '
+          'as commanding [s]', limits=(0.01, 60.0)),
     Param('inject_sample_gap', 0, 'fault injection: setting it to N at run time leaves the '
           'next N samples unpublished (the motor runs on with the held command and the '
           'watchdog), a gap of N periods in joint_states [samples]', limits=(0, 100_000)),
@@ -184,11 +211,13 @@ class DriverNode(Node):
         except DriverError as error:
             raise StartupError(str(error)) from None
         self._gate = CommandGate(self._limits(values), now=0.0)
+        self._commanders = CommanderMonitor(window=values['commander_window'])
+        self._command_ready = threading.Event()  # realtime: wakes the timing thread
         self._sample_pub = self.create_publisher(JointState, interface.JOINT_STATES,
                                                  interface.SAMPLE_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self.create_subscription(Float64, interface.VOLTAGE_COMMAND, self._on_command,
-                                 interface.COMMAND_QOS)
+        self.create_subscription(Float64, interface.VOLTAGE_COMMAND,
+                                 MessageInfoCallback(self._on_command), interface.COMMAND_QOS)
         self.create_service(SetBool, '~/enable', self._on_enable)
         self.create_service(Trigger, '~/reset', self._on_reset)
         self._published = 0
@@ -202,7 +231,7 @@ class DriverNode(Node):
         self._faults_reported = 0
         self._time_ns = 0
         self._samples_to_skip = 0
-        self._diag_mark = (time.monotonic(), 0)
+        self._diag_mark = (time.monotonic(), 0, 0)
         self.create_timer(1.0, self._publish_diagnostics)
         try:
             self._sample = self._backend.open(sample_time=self._period_ns * 1e-9)
@@ -222,6 +251,7 @@ class DriverNode(Node):
                 'lockstep: waiting for a voltage_command publisher and '
                 f'{values["lockstep_subscribers"]} joint_states subscriber(s)')
         else:
+            sys.setswitchinterval(_SWITCH_INTERVAL)
             self._thread = threading.Thread(target=self._realtime_loop, daemon=True)
             self._thread.start()
         self.get_logger().info(
@@ -256,6 +286,9 @@ class DriverNode(Node):
 
     def _apply_driver(self, values: dict, changed: set) -> None:
         self._gate.limits = self._limits(values)
+        self._commanders.window = values['commander_window']
+        if 'single_commander' in changed and not values['single_commander']:
+            self._gate.conflict = False
         if 'inject_sample_gap' in changed:
             self._samples_to_skip = values['inject_sample_gap']
             self.get_logger().warning(f'fault injection: the next {self._samples_to_skip} '
@@ -288,8 +321,14 @@ class DriverNode(Node):
         """The gate's clock [s]: sample time in lockstep, monotonic time in realtime."""
         return self._time_ns * 1e-9 if self._lockstep else time.monotonic()
 
-    def _on_command(self, msg: Float64) -> None:
-        if not self._gate.offer(msg.data, now=self._now()):
+    def _on_command(self, msg: Float64, info: dict) -> None:
+        now = self._now()
+        if self._params['single_commander']:
+            conflict = self._commanders.observe(info['publication_sequence_number'], now=now)
+            if conflict != self._gate.conflict:
+                self._gate.conflict = conflict
+                self._log_commanders(conflict)
+        if not self._gate.offer(msg.data, now=now):
             self.get_logger().warning(f'refused non-finite voltage_command {msg.data}',
                                       throttle_duration_sec=1.0)
         # in lockstep a refused command still answers the sample: the held one is kept
@@ -299,11 +338,28 @@ class DriverNode(Node):
             elif self._sample_zero_sent:
                 self._sample_zero_answered = True
         else:
-            self._apply_realtime(self._gate.select(now=self._now()))
+            self._command_ready.set()  # the timing thread applies it
+
+    def _commander_names(self) -> str:
+        infos = self.get_publishers_info_by_topic(
+            self.resolve_topic_name(interface.VOLTAGE_COMMAND))
+        names = sorted({f'{i.node_namespace.rstrip("/")}/{i.node_name}' for i in infos})
+        return ', '.join(names) or 'publishers unknown'
+
+    def _log_commanders(self, conflict: bool) -> None:
+        if conflict:
+            self.get_logger().error(
+                f'{self._commanders.writers} writers command voltage_command at once (nodes '
+                f'publishing it: {self._commander_names()}): holding 0 V until only one '
+                'commands, or ~/enable')
+        else:
+            self.get_logger().info('one commander again: taking voltage_command')
 
     def _on_enable(self, request: SetBool.Request, response: SetBool.Response):
         self._gate.forget()
         self._gate.enabled = request.data
+        self._commanders.clear()
+        self._gate.conflict = False
         response.success = True
         response.message = 'enabled' if request.data else 'disabled: holding 0 V'
         self.get_logger().info(response.message)
@@ -387,8 +443,8 @@ class DriverNode(Node):
                 missed = (now - deadline) // period
                 self._overruns += missed
                 deadline += missed * period
-            elif deadline > now:
-                time.sleep((deadline - now) * 1e-9)
+            else:
+                self._apply_commands_until(deadline)
             try:
                 with self._lock:
                     self._sample = self._backend.sample()
@@ -404,7 +460,18 @@ class DriverNode(Node):
                 self._samples_to_skip -= 1
             else:
                 self._publish_realtime(self._sample)
+            self._command_ready.clear()  # a command from now on is the answer to this sample
             self._apply_realtime(self._gate.select(now=self._now()))
+
+    def _apply_commands_until(self, deadline: int) -> None:
+        """Until ``deadline`` [monotonic ns]: apply the first command that arrives, then
+        sleep; later commands of the period wait for the tick (newest wins)."""
+        remaining = deadline - time.monotonic_ns()
+        if remaining > 0 and self._command_ready.wait(remaining * 1e-9):
+            self._apply_realtime(self._gate.select(now=self._now()))
+            remaining = deadline - time.monotonic_ns()
+            if remaining > 0:
+                time.sleep(remaining * 1e-9)
 
     def _publish_realtime(self, sample: Sample) -> None:
         self._time_ns = self.get_clock().now().nanoseconds
@@ -438,18 +505,24 @@ class DriverNode(Node):
 
     def _publish_diagnostics(self) -> None:
         now = time.monotonic()
-        then, count = self._diag_mark
-        rate = (self._published - count) / (now - then) if now > then else 0.0
-        self._diag_mark = (now, self._published)
+        gate = self._gate
+        then, count, commands = self._diag_mark
+        elapsed = now - then if now > then else math.inf
+        rate = (self._published - count) / elapsed
+        command_rate = (gate.commands + gate.rejected - commands) / elapsed
+        self._diag_mark = (now, self._published, gate.commands + gate.rejected)
         state = self._backend.state()
         new_faults = self._faults - self._faults_reported
         self._faults_reported = self._faults
         new_misses = self._missed_samples - self._misses_reported
         self._misses_reported = self._missed_samples
-        gate = self._gate
         level = DiagnosticStatus.OK
         message = 'ok'
-        if new_faults:
+        if gate.conflict:
+            level, message = DiagnosticStatus.ERROR, (
+                f'{self._commanders.writers} nodes command at once ({self._commander_names()}):'
+                ' holding 0 V')
+        elif new_faults:
             level, message = DiagnosticStatus.ERROR, f'{new_faults} fault(s): {self._last_fault}'
         elif new_misses:
             level, message = (DiagnosticStatus.WARN,
@@ -460,13 +533,19 @@ class DriverNode(Node):
             level, message = DiagnosticStatus.WARN, 'watchdog: no command, holding 0 V'
         elif not gate.enabled:
             level, message = DiagnosticStatus.WARN, 'disabled: holding 0 V'
+        elif command_rate > _FLOOD_RATIO * self._params['rate_hz']:
+            level, message = DiagnosticStatus.WARN, (
+                f'command flood: {command_rate:.0f} voltage_command/s at '
+                f'{self._params["rate_hz"]:g} Hz; the newest per tick is applied')
         values = {
             'backend': self._params['backend'], 'time_mode': self._params['time_mode'],
             'backend_state': state, 'rate_hz_set': self._params['rate_hz'],
             'rate_hz_achieved': round(rate, 1), 'samples': self._published,
             'overruns': self._overruns, 'watchdog_trips': gate.watchdog_trips,
             'saturated_commands': gate.saturated, 'rejected_commands': gate.rejected,
-            'commands': gate.commands, 'lockstep_timeouts': self._lockstep_timeouts,
+            'commands': gate.commands, 'command_rate_hz': round(command_rate, 1),
+            'commands_superseded': gate.superseded, 'commander_conflict': gate.conflict,
+            'lockstep_timeouts': self._lockstep_timeouts,
             'faults': self._faults, 'last_fault': self._last_fault,
             'missed_samples': self._missed_samples, 'enabled': gate.enabled,
         }

@@ -15,6 +15,7 @@ rejected change keeps the old value and says why.
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import math
 import os
 import re
@@ -35,9 +36,9 @@ from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
-__all__ = ['Param', 'ParameterBinding', 'StartupError', 'UsageError', 'call_service',
-           'default_to_local_discovery', 'parameter_files', 'check_parameter_file',
-           'run_node']
+__all__ = ['Param', 'ParameterBinding', 'StartupError', 'UsageError', 'MessageInfoCallback',
+           'call_service', 'default_to_local_discovery', 'parameter_files',
+           'check_parameter_file', 'run_node']
 
 #: Exit code of a node whose command line or parameter file is unusable (as argparse's).
 USAGE_EXIT = 2
@@ -49,6 +50,34 @@ class StartupError(Exception):
 
 class UsageError(StartupError):
     """The command line or a parameter file is unusable: one line, exit code 2."""
+
+
+class MessageInfoCallback:
+    """A subscription callback taking ``(message, message_info)`` under every executor.
+
+    rclpy picks the two-argument form by the callback's signature. The Jazzy
+    ``EventsExecutor`` then passes the ``(message, info)`` tuple as one argument (its
+    ``HandleSubscriptionReady`` calls ``callback(msg_info)``) where the other executors pass
+    two, so this callable declares two parameters and accepts both. ``info`` is rclpy's
+    dict: ``source_timestamp``, ``received_timestamp`` [ns], ``publication_sequence_number``.
+
+    Parameters
+    ----------
+    handler : callable
+        ``handler(message, info)``.
+    """
+
+    __signature__ = inspect.Signature([
+        inspect.Parameter('message', inspect.Parameter.POSITIONAL_ONLY),
+        inspect.Parameter('info', inspect.Parameter.POSITIONAL_ONLY)])
+
+    def __init__(self, handler: Callable[[Any, dict], None]) -> None:
+        self._handler = handler
+
+    def __call__(self, *args: Any) -> None:
+        """Call the handler with the message and its info."""
+        message, info = args if len(args) == 2 else args[0]
+        self._handler(message, info)
 
 
 def default_to_local_discovery(environ: dict = os.environ) -> str:
