@@ -9,7 +9,7 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export AMENT_PREFIX_PATH := $(abspath $(VENV))
 export MPLBACKEND := Agg
 
-.PHONY: setup demo test lint clean
+.PHONY: setup demo test test-fast lint clean
 
 setup: $(STAMP)
 	$(COLCON) build --base-paths src --build-base build/colcon --install-base $(VENV) \
@@ -25,6 +25,10 @@ demo: setup
 
 test: setup
 	$(VENV)/bin/python -m pytest
+
+# The core and node tiers: every test that starts no process (see conftest.py).
+test-fast: setup
+	$(VENV)/bin/python -m pytest -m 'not system'
 
 lint: setup
 	$(VENV)/bin/python -m flake8 src test benchmarks

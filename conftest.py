@@ -2,9 +2,18 @@
 
 Each test that touches DDS gets a ROS_DOMAIN_ID no other test on this machine holds at the
 same time (a lock file per domain), and discovery stays on localhost.
+
+Tiers (STYLE): a test that starts a process (a node executable, the serial emulator, a
+CLI, a child interpreter) is a ``system`` test: marked automatically when it uses a process
+fixture (``SYSTEM_FIXTURES``), explicitly (``pytest.mark.system``) otherwise. Every other
+test runs with process creation turned into a failure, so a test that starts a process
+without the mark fails in ``make test-fast`` (``-m "not system"``) and in ``make test``
+alike.
 """
 
+import _posixsubprocess
 import os
+import subprocess
 from pathlib import Path
 
 import pytest
@@ -15,6 +24,84 @@ REPO = Path(__file__).resolve().parent
 SHARED = REPO.parent / 'shared'
 if 'AMENT_PREFIX_PATH' not in os.environ:
     os.environ['AMENT_PREFIX_PATH'] = str(REPO / '.venv')
+
+#: Fixtures that start processes, here or in a test module (``launch``, ``commander`` and the
+#: like use ``ros_env``; test_serial_backend's ``start_emulator``): a test using any of them,
+#: directly or through another fixture, is marked ``system``.
+SYSTEM_FIXTURES = frozenset({'ros_env', 'launch', 'start_emulator'})
+
+
+#: The test being set up, run or torn down (pytest_runtest_protocol), None in between.
+_current_item = None
+#: Where the processes refused to an unmarked test go (item.stash).
+_REFUSED = pytest.StashKey[list]()
+
+
+def pytest_configure(config):
+    # matplotlib runs fc-list once to build its font cache: let it happen before any test
+    # runs with process creation refused
+    import matplotlib.font_manager  # noqa: F401
+
+    # subprocess (Popen, run, ...) starts a process with _fork_exec or os.posix_spawn;
+    # multiprocessing with _posixsubprocess.fork_exec or os.fork
+    argv = (lambda args: list(args[0])), (lambda args: list(args[1]))
+    subprocess._fork_exec = _refused_outside_system_tests(subprocess._fork_exec, argv[0])
+    _posixsubprocess.fork_exec = _refused_outside_system_tests(_posixsubprocess.fork_exec,
+                                                               argv[0])
+    for name, what in (('posix_spawn', argv[1]), ('posix_spawnp', argv[1]),
+                       ('system', argv[0]), ('fork', None), ('forkpty', None)):
+        setattr(os, name, _refused_outside_system_tests(getattr(os, name), what))
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if SYSTEM_FIXTURES & set(getattr(item, 'fixturenames', ())):
+            item.add_marker(pytest.mark.system)
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    # fixtures of every scope are set up and torn down inside the protocol of some test:
+    # a module fixture that starts a process is refused unless that test is marked system
+    global _current_item
+    _current_item = item
+    try:
+        return (yield)
+    finally:
+        _current_item = None
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_call(item):
+    result = yield
+    refused = item.stash.get(_REFUSED, [])
+    if refused:  # the code under test swallowed the refusal
+        pytest.fail(f'started a process without the system mark: {refused}', pytrace=False)
+    return result
+
+
+class ProcessRefused(pytest.fail.Exception):
+    """A test not marked ``system`` tried to start a process.
+
+    A BaseException, as pytest's own failures: ``except Exception`` does not hide it.
+    """
+
+
+def _refused_outside_system_tests(start, describe):
+    """Wrap ``start`` (a way of creating a process) to fail in tests not marked system."""
+    def guarded(*args, **kwargs):
+        item = _current_item
+        if item is None or item.get_closest_marker('system') is not None:
+            return start(*args, **kwargs)
+        attempt = f'{start.__module__}.{start.__name__}'
+        if describe is not None:
+            attempt += f' {describe(args)}'
+        item.stash.setdefault(_REFUSED, []).append(attempt)
+        raise ProcessRefused(
+            f'{item.nodeid} starts a process ({attempt}) but is not marked system: mark it '
+            '(pytestmark = pytest.mark.system or @pytest.mark.system) or use a fixture of '
+            'conftest.SYSTEM_FIXTURES')
+    return guarded
 
 
 @pytest.fixture

@@ -18,6 +18,8 @@ from pms_ident.identify_cli import read_recording
 
 from emulator_process import Emulator
 
+#: every test runs the lab executable (and the nodes it starts)
+pytestmark = pytest.mark.system
 QUESTIONS = [f'Q{n}' for n in range(1, 19)]
 
 

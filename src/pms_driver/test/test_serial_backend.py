@@ -292,6 +292,7 @@ def test_emulator_exits_cleanly_on_sigterm_and_removes_its_files(start_emulator)
     assert not emulator.link.exists() and not emulator.control_path.exists()
 
 
+@pytest.mark.system
 def test_emulator_refuses_bad_arguments(tmp_path):
     result = subprocess.run([sys.executable, '-m', 'pms_driver.serial_emulator',
                              '--inject', 'explode'], capture_output=True, text=True,

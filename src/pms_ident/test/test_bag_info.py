@@ -64,6 +64,7 @@ def test_bad_paths_print_one_error_line_and_exit_1(tmp_path, capsys, name):
     assert err.startswith(f'bag-info: error: {path}')
 
 
+@pytest.mark.system
 def test_console_entry_point_exit_codes(tmp_path):
     path = tmp_path / 'cli'
     write_joint_state_bag(path, synthetic_joint_states(samples=4))

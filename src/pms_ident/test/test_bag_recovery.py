@@ -159,6 +159,7 @@ def _child_env() -> dict:
     return {**os.environ, 'PYTHONPATH': path}
 
 
+@pytest.mark.system
 def test_sigkilled_writer_leaves_every_complete_chunk(tmp_path, capsys):
     bag = tmp_path / 'killed'
     process = subprocess.Popen(
