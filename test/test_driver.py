@@ -1,19 +1,20 @@
-"""System tests of the driver: real processes on a private domain, lockstep simulation."""
+"""System tests of the driver: real processes on a private domain, lockstep simulation.
+
+Only what needs the executable or a second process: two runs compared bit for bit, a killed
+commander, the exit code of a bad start, the serial backend behind the emulator. Parameters,
+start-up, enable and the lockstep plant run in-process: src/pms_driver/test/test_driver_node.py.
+"""
 
 import subprocess
 import sys
 from pathlib import Path
 
-import control
 import numpy as np
-import pytest
 from diagnostic_msgs.msg import DiagnosticArray
-from std_srvs.srv import SetBool
 
-from pms_sim import model
-from ros_helpers import Listener, get_parameter, set_parameters
+from emulator_process import Emulator
+from ros_helpers import Listener
 
-K = model.first_order_approximation().model.k  # 168.28 rad/s per V
 COMMANDER = Path(__file__).with_name('commander.py')
 
 
@@ -39,18 +40,6 @@ def stop(process):
         except subprocess.TimeoutExpired:
             process.kill()
             process.wait()
-
-
-def test_lockstep_ideal_step_matches_zoh_model(launch, ros_node):
-    listener = Listener(ros_node, answer=lambda k: 1.0)
-    launch('pms_driver', 'driver', params=driver_params())
-    data = listener.wait_for(101)  # sample 0 .. 0.2 s
-    t, velocity, effort = data[:, 0], data[:, 2], data[:, 3]
-    assert np.allclose(np.diff(t), 1 / 500.0, atol=1e-9)
-    assert effort[0] == 0.0 and np.all(effort[1:] == 1.0)
-    assert velocity[-1] == pytest.approx(K, rel=5e-3)
-    reference = control.step_response(model.state_space(), T=t - t[0]).outputs
-    assert np.max(np.abs(velocity - reference)) <= 1e-9 * K
 
 
 def record_run(launch, ros_env, ros_node, pattern):
@@ -104,69 +93,23 @@ def test_killed_commander_trips_watchdog(launch, ros_env, ros_node):
     assert first_zero - last_commanded <= timeout + 1 / rate + 1e-9
 
 
-def test_runtime_parameters_take_effect_and_bad_ones_are_refused(launch, ros_node):
-    voltage = [2.0]
-    listener = Listener(ros_node, answer=lambda k: voltage[0])
-    launch('pms_driver', 'driver', params=driver_params())
-    listener.wait_for(10)
-    result, = set_parameters(ros_node, 'pms_driver', max_voltage=1.0)
-    assert result.successful
-    start = len(listener.samples)
-    data = listener.wait_for(start + 5)
-    assert data[-1, 3] == 1.0
-    for name, value, words in [('max_voltage', 3.0, 'max_voltage'),
-                               ('command_timeout', -1.0, 'command_timeout'),
-                               ('rate_hz', float('nan'), 'rate_hz')]:
-        result, = set_parameters(ros_node, 'pms_driver', **{name: value})
-        assert not result.successful and words in result.reason
-    assert get_parameter(ros_node, 'pms_driver', 'max_voltage') == 1.0
-    result, = set_parameters(ros_node, 'pms_driver', command_timeout=0.5)
-    assert result.successful
-    assert get_parameter(ros_node, 'pms_driver', 'command_timeout') == 0.5
-    result, = set_parameters(ros_node, 'pms_driver', backend='serial')
-    assert not result.successful  # read-only
+def test_a_bad_start_up_parameter_exits_1_with_one_line(launch):
+    driver = launch('pms_driver', 'driver', params={'rate_hz': -5.0})
+    assert driver.wait(timeout=30) == 1
+    lines = driver.log_path.read_text().strip().splitlines()
+    assert lines == [lines[0]] and 'rate_hz' in lines[0]
 
 
-def test_disable_holds_zero_volts_and_enable_resumes(launch, ros_node):
-    listener = Listener(ros_node, answer=lambda k: 1.0)
-    launch('pms_driver', 'driver', params=driver_params())
-    listener.wait_for(10)
-    client = ros_node.node.create_client(SetBool, '/pms_driver/enable')
-    assert ros_node.call(client, SetBool.Request(data=False)).success
-    start = len(listener.samples)
-    assert np.all(listener.wait_for(start + 20)[start + 1:, 3] == 0.0)
-    assert ros_node.call(client, SetBool.Request(data=True)).success
-    start = len(listener.samples)
-    assert listener.wait_for(start + 5)[-1, 3] == 1.0
-
-
-def test_realtime_publishes_diagnostics_and_watchdog_without_commander(launch, ros_node):
+def test_serial_backend_counters_reach_the_diagnostics(launch, ros_node, tmp_path):
     diagnostics = []
     ros_node.node.create_subscription(DiagnosticArray, '/diagnostics', diagnostics.append, 10)
-    listener = Listener(ros_node)
-    launch('pms_driver', 'driver', params={'time_mode': 'realtime', 'rate_hz': 200.0})
-    ros_node.spin_until(lambda: len(diagnostics) >= 2, message='two diagnostics messages')
+    emulator = Emulator(tmp_path, '--preset', 'ideal')
+    try:
+        launch('pms_driver', 'driver', params={
+            'backend': 'serial', 'serial.port': str(emulator.link), 'rate_hz': 200.0})
+        ros_node.spin_until(lambda: len(diagnostics) >= 2, message='two diagnostics messages')
+    finally:
+        emulator.stop()
     values = {kv.key: kv.value for kv in diagnostics[-1].status[0].values}
-    assert values['backend'] == 'sim' and values['time_mode'] == 'realtime'
-    assert float(values['rate_hz_achieved']) > 0.0
-    assert {'overruns', 'watchdog_trips', 'saturated_commands', 'rejected_commands'} <= set(values)
-    assert len(listener.samples) > 0
-    assert all(sample[3] == 0.0 for sample in listener.samples)
-
-
-@pytest.mark.parametrize('params, words', [
-    ({'rate_hz': -5.0}, 'rate_hz'), ({'time_mode': 'warp'}, 'time_mode'),
-    ({'sim.inertia': -1.0}, 'inertia')], ids=['out-of-range', 'bad-choice', 'bad-plant'])
-def test_bad_start_up_parameters_give_one_line(launch, params, words):
-    driver = launch('pms_driver', 'driver', params=params)
-    assert driver.wait(timeout=30) == 1
-    text = driver.log_path.read_text()
-    assert words in text and 'Traceback' not in text
-
-
-def test_lockstep_refused_for_a_realtime_only_backend(launch):
-    driver = launch('pms_driver', 'driver',
-                    params={'time_mode': 'lockstep', 'backend': 'serial'})
-    assert driver.wait(timeout=30) == 1
-    text = driver.log_path.read_text()
-    assert 'lockstep' in text and 'Traceback' not in text
+    assert values['backend'] == 'serial'
+    assert int(values['device_samples']) > 0 and values['device_crc_errors'] == '0'

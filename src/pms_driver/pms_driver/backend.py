@@ -47,6 +47,12 @@ class Backend(Protocol):
     def reset(self) -> Sample:
         """Bring the rig to its initial state (sim: rest at angle 0; rig: zero the encoder)."""
 
+    def reconfigure(self, *, sample_time: float) -> None:
+        """Follow a new sample period ``sample_time`` [s] while running (state kept)."""
+
+    def counters(self) -> dict[str, int]:
+        """Return the device's fault and traffic counters for /diagnostics ({} if none)."""
+
     def state(self) -> str:
         """One-line state for /diagnostics (e.g. 'ok', 'reconnecting: no reply')."""
 

@@ -256,6 +256,9 @@ class ComediBackend:
         self._device = None
         self._state = 'closed'
 
+    def reconfigure(self, *, sample_time: float) -> None:
+        """Nothing to change for a new ``sample_time`` [s]: every conversion is synchronous."""
+
     def counters(self) -> dict[str, int]:
         """Return ``samples``, ``read_errors``, ``write_errors``, ``dac_clamped`` counts."""
         return dict(self._counters)

@@ -157,10 +157,14 @@ def _flat(values: dict) -> dict:
 
 
 class DriverNode(Node):
-    """The driver: a backend, a command gate, and the realtime or lockstep engine."""
+    """The driver: a backend, a command gate, and the realtime or lockstep engine.
 
-    def __init__(self, *, backend: Backend | None = None) -> None:
-        super().__init__('pms_driver')
+    ``backend`` replaces the one the parameters choose; ``kwargs`` go to ``Node``
+    (``context``, ``parameter_overrides``, ``cli_args``: a node-tier test runs it in-process).
+    """
+
+    def __init__(self, *, backend: Backend | None = None, **kwargs) -> None:
+        super().__init__('pms_driver', **kwargs)
         self._params = ParameterBinding(self, DRIVER_PARAMS, validate=self._check_driver,
                                         apply=self._apply_driver)
         values = self._params.values
@@ -254,9 +258,8 @@ class DriverNode(Node):
         self._gate.limits = self._limits(values)
         if 'rate_hz' in changed:
             self._period_ns = round(1e9 / values['rate_hz'])
-            if isinstance(self._backend, SimBackend):
-                with self._lock:
-                    self._backend.reconfigure(sample_time=self._period_ns * 1e-9)
+            with self._lock:
+                self._backend.reconfigure(sample_time=self._period_ns * 1e-9)
         if 'lockstep_timeout' in changed and self._lockstep:
             self.destroy_timer(self._wait_timer)
             self._wait_timer = self.create_timer(values['lockstep_timeout'],
@@ -453,9 +456,7 @@ class DriverNode(Node):
             'faults': self._faults, 'last_fault': self._last_fault,
             'missed_samples': self._missed_samples, 'enabled': gate.enabled,
         }
-        counters = getattr(self._backend, 'counters', None)
-        if counters is not None:
-            values.update({f'device_{key}': value for key, value in counters().items()})
+        values.update({f'device_{key}': value for key, value in self._backend.counters().items()})
         status = DiagnosticStatus(level=level, name=interface.DIAGNOSTIC_NAME, message=message,
                                   hardware_id=f'pms-{self._params["backend"]}',
                                   values=[KeyValue(key=k, value=str(v))

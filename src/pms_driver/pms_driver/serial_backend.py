@@ -184,11 +184,8 @@ class SerialBackend:
             The port cannot be opened, or no compatible bridge answers within
             ``open_timeout``; the message says what to check.
         """
-        if not (isinstance(sample_time, (int, float)) and math.isfinite(sample_time)
-                and sample_time > 0.0):
-            raise CalibrationError(f'sample_time must be positive [s], got {sample_time!r}')
+        self.reconfigure(sample_time=sample_time)
         self.close()
-        self._timeout = self._timeout_setting or 0.5 * sample_time
         self._origin = time.monotonic()
         deadline = self._origin + self._open_timeout
         try:
@@ -276,6 +273,19 @@ class SerialBackend:
                                f'({_RESET_ATTEMPTS} attempts of {self._timeout * 1e3:.3g} ms)')
         self._origin = time.monotonic()
         return self._accept(report, at=0.0)
+
+    def reconfigure(self, *, sample_time: float) -> None:
+        """Wait for each SAMPLE half the new period ``sample_time`` [s], unless ``timeout``.
+
+        Raises
+        ------
+        pms_driver.calibration.CalibrationError
+            ``sample_time`` is not a positive number.
+        """
+        if not (isinstance(sample_time, (int, float)) and math.isfinite(sample_time)
+                and sample_time > 0.0):
+            raise CalibrationError(f'sample_time must be positive [s], got {sample_time!r}')
+        self._timeout = self._timeout_setting or 0.5 * sample_time
 
     def state(self) -> str:
         """'ok', 'closed', 'degraded: ...' after a failed sample, or 'reconnecting: ...'."""

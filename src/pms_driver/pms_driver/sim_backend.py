@@ -59,5 +59,9 @@ class SimBackend:
     def state(self) -> str:
         return 'ok (simulated)'
 
+    def counters(self) -> dict[str, int]:
+        """Return no counters: the simulator has no device to count faults of."""
+        return {}
+
     def close(self) -> None:
         self._held = 0.0

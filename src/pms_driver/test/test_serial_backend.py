@@ -18,6 +18,7 @@ import pytest
 
 import pms_driver
 import pms_sim
+from pms_driver.calibration import CalibrationError
 from pms_driver.errors import BackendError, BackendUnavailable, SampleMissed
 from pms_driver.serial_backend import SerialBackend
 from pms_driver.serial_emulator import EMULATOR_BOARD_ID
@@ -144,6 +145,17 @@ def test_a_lost_sample_times_out_and_is_counted(emulator, backends, fault, count
     counts = backend.counters()
     assert counts[counter] == 1 and counts['timeouts'] == 1
     assert backend.state() == 'ok'
+
+
+def test_a_new_sample_time_moves_the_sample_timeout(emulator, backends):
+    backend = make_backend(emulator, backends)  # no timeout: half the sample period
+    backend.open(sample_time=PERIOD)
+    backend.reconfigure(sample_time=0.4)  # the driver's rate_hz changed to 2.5 Hz
+    emulator.control('drop 1')
+    with pytest.raises(SampleMissed, match='no SAMPLE .* within 200 ms'):
+        backend.sample()
+    with pytest.raises(CalibrationError, match='sample_time'):
+        backend.reconfigure(sample_time=0.0)
 
 
 def test_three_lost_samples_in_a_row_are_a_fault(emulator, backends):
