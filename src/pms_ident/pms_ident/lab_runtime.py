@@ -60,7 +60,7 @@ class LabOptions:
         return self.backend == 'sim'
 
     def driver_parameters(self, *, subscribers: int) -> dict[str, Any]:
-        """The driver's parameters for a stage with ``subscribers`` joint_states readers."""
+        """Return the driver's parameters for a stage with ``subscribers`` joint_states readers."""
         params: dict[str, Any] = {'backend': self.backend, 'rate_hz': float(self.rate_hz),
                                   'command_timeout': 0.1}
         if self.lockstep:
@@ -169,8 +169,11 @@ class Monitor:
             timeout, f'{node_name} did not subscribe {topic}')
 
     def wait_for_driver_commands(self, *, timeout: float = 30.0) -> None:
-        """Wait until the driver's /diagnostics count a received voltage_command: the link
-        from a controller to the driver is up (its discovery can take seconds)."""
+        """Wait until the driver's /diagnostics count a received voltage_command.
+
+        Then the link from a controller to the driver is up (its discovery can take
+        seconds).
+        """
         self._spin_until(lambda: self.driver_commands, timeout,
                          'the driver received no voltage_command')
 
@@ -230,9 +233,10 @@ class Stage:
     def start_all(self, options: LabOptions, monitor: Monitor, *,
                   observers: list[tuple[str, str, dict]], actors: list[tuple[str, str, dict]]
                   ) -> list[NodeProcess]:
-        """Start the driver, the observers (recorder, identifier: keyword arguments of
-        :meth:`start`, their node named as the executable) and the actors (controller,
-        experiment); return the actors' processes.
+        """Start the driver, the observers and the actors; return the actors' processes.
+
+        Observers (recorder, identifier) are keyword arguments of :meth:`start`, their node
+        named as the executable; actors are the controller and the experiment.
 
         In lockstep the driver waits for every joint_states reader (the observers, the
         actors and the monitor), so the order does not matter. In realtime the driver runs

@@ -44,7 +44,7 @@ def _share(package: str) -> Path:
 
 
 def open_loop_program(options: LabOptions) -> Path:
-    """The Q5/Q8 program: the installed one, or a shorter one with --quick."""
+    """Return the Q5/Q8 program: the installed one, or a shorter one with --quick."""
     installed = _share('pms_ident') / 'config' / 'lab_experiments.yaml'
     if not options.quick:
         return installed
@@ -58,7 +58,7 @@ def open_loop_program(options: LabOptions) -> Path:
 
 
 def setpoint_program(options: LabOptions, name: str, *, sine: dict[str, float]) -> Path:
-    """A program that drives a controller's setpoint with a sinusoid (experiment target)."""
+    """Return a program that drives a controller's setpoint with a sinusoid (its target)."""
     cycles = 2 if options.quick else 3
     data = {'experiment': {'ros__parameters': {
         'sequence': ['sine'], 'initial_rest': 0.0, 'final_rest': 0.0,
@@ -97,8 +97,11 @@ def open_loop_stage(options: LabOptions, *, env: dict, monitor: Monitor) -> dict
 def closed_loop_stage(options: LabOptions, name: str, *, env: dict, monitor: Monitor,
                       loop: str, params_file: Path, overrides: dict[str, Any],
                       duration: float = 0.0, program: Path | None = None) -> Path:
-    """Run a controller against the driver for ``duration`` [s] of experiment time (a step
-    from the ``setpoint`` override) or until a setpoint ``program`` ends; return the bag."""
+    """Run a controller against the driver; return the bag.
+
+    For ``duration`` [s] of experiment time (a step from the ``setpoint`` override) or
+    until a setpoint ``program`` ends.
+    """
     from pms_ident.excitation import TARGETS, load_program
 
     bag = fresh(options.output / 'bags' / name)
@@ -128,7 +131,7 @@ def closed_loop_stage(options: LabOptions, name: str, *, env: dict, monitor: Mon
 
 # ---- analysis (ROS-free cores) -----------------------------------------------------------
 def read_run(bag: Path) -> dict[str, np.ndarray]:
-    """t [s from the first sample], position, velocity, voltage of a recorded run."""
+    """Return t [s from the first sample], position, velocity, voltage of a recorded run."""
     from pms_ident.bag import read_joint_states
     states = read_joint_states(bag)
     t = (states.stamp_ns - states.stamp_ns[0]) * 1e-9
@@ -137,8 +140,10 @@ def read_run(bag: Path) -> dict[str, np.ndarray]:
 
 
 def identification_results(options: LabOptions, run: dict[str, Any]):
-    """Identify the open-loop bag offline (as ``pms_ident identify``) and compare the
-    models with the ones the identifier node wrote from the live topics."""
+    """Identify the open-loop bag offline and compare with the identifier node's models.
+
+    Offline as ``pms_ident identify``; the node wrote its models from the live topics.
+    """
     from pms_ident import pipeline
     from pms_ident.identify_cli import read_recording
 
@@ -160,8 +165,10 @@ TACH_WINDOW = 0.005
 
 def measured_step(t: np.ndarray, y: np.ndarray, *, setpoint: float,
                   window: float = 0.0) -> dict[str, float]:
-    """Step metrics of a response from rest, the lab's way for noisy measurements
-    (:func:`pms_controllers.design.measured_step_metrics`), plus the steady-state error."""
+    """Return the step metrics of a response from rest, plus the steady-state error.
+
+    The lab's way for noisy measurements (:func:`pms_controllers.design.measured_step_metrics`).
+    """
     from pms_controllers.design import measured_step_metrics
 
     info = measured_step_metrics(t, y, initial=float(y[0]), window=window)
@@ -179,14 +186,16 @@ DESIGN_METHODS = ('step_nonlinear', 'step', 'frequency')
 
 
 def design_model(models: dict[str, Any]):
-    """The identified model the controllers are designed for (see DESIGN_METHODS)."""
+    """Return the identified model the controllers are designed for (see DESIGN_METHODS)."""
     return next(models[method] for method in DESIGN_METHODS if method in models)
 
 
 def loop_delay(options: LabOptions) -> float:
-    """The loop's dead time beyond the identified model [s]: the hold's half period. The
-    computation and transport delay of a realtime loop is in the model's fitted delay
-    already: the experiment answered each sample by the same path as the controller."""
+    """Return the loop's dead time beyond the identified model [s]: the hold's half period.
+
+    The computation and transport delay of a realtime loop is in the model's fitted delay
+    already: the experiment answered each sample by the same path as the controller.
+    """
     return 0.5 / options.rate_hz
 
 
@@ -245,8 +254,10 @@ def run_lab(options: LabOptions, *, env: dict, domain: int) -> Path:
 
 
 def closed_loop_comparison(*, design, runs: dict[str, Path]) -> dict[str, Any]:
-    """Rig (bag) versus simulation (design tool, identified model with the loop's dead
-    time) for each closed loop."""
+    """Compare rig (bag) and simulation for each closed loop.
+
+    The simulation is the design tool's, on the identified model with the loop's dead time.
+    """
     from pms_controllers import design as design_tool
 
     cases = {
@@ -288,8 +299,10 @@ def closed_loop_comparison(*, design, runs: dict[str, Path]) -> dict[str, Any]:
 
 
 def _from_first_command(data: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """Cut a step run to start at the sample before the controller's first command (in
-    realtime the driver samples before the controller is up)."""
+    """Cut a step run to start at the sample before the controller's first command.
+
+    In realtime the driver samples before the controller is up.
+    """
     active = np.flatnonzero(data['voltage'] != 0.0)
     first = max(int(active[0]) - 1, 0) if active.size else 0
     cut = {key: value[first:] for key, value in data.items()}
@@ -298,7 +311,7 @@ def _from_first_command(data: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
 
 
 def _sine_setpoint(bag: Path, t: np.ndarray) -> np.ndarray:
-    """The setpoint the experiment commanded, rebuilt from its recorded segment marks."""
+    """Return the setpoint the experiment commanded, rebuilt from its recorded segment marks."""
     from pms_ident.identify_cli import read_recording
     from pms_ident.segments import segments_from_marks
 

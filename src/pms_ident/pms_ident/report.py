@@ -67,7 +67,7 @@ class Report:
         self._sections: list[tuple[str, str, list[str]]] = []
 
     def section(self, key: str, title: str, *, results: dict[str, Any] | None = None) -> None:
-        """Start a section (e.g. ``'Q5'``); ``results`` are stored under ``key``."""
+        """Start a new section, e.g. ``'Q5'``; ``results`` are stored under ``key``."""
         self._sections.append((key, title, []))
         if results is not None:
             self.results[key] = results
@@ -76,11 +76,11 @@ class Report:
         return self._sections[-1][2]
 
     def text(self, text: str) -> None:
-        """A paragraph (plain text, escaped)."""
+        """Add a paragraph (plain text, escaped)."""
         self._body().append(f'<p>{html.escape(text)}</p>')
 
     def note(self, text: str) -> None:
-        """A highlighted remark (plain text, escaped)."""
+        """Add a highlighted remark (plain text, escaped)."""
         self._body().append(f'<p class="note">{html.escape(text)}</p>')
 
     def code(self, text: str) -> None:
@@ -89,7 +89,7 @@ class Report:
 
     def table(self, header: Sequence[str], rows: Sequence[Sequence[Any]], *,
               digits: int = 4) -> None:
-        """A table; numbers formatted to ``digits`` significant figures."""
+        """Add a table; numbers formatted to ``digits`` significant figures."""
         head = ''.join(f'<th>{html.escape(str(h))}</th>' for h in header)
         body = ''.join('<tr>' + ''.join(f'<td>{html.escape(fmt(v, digits))}</td>' for v in row)
                        + '</tr>' for row in rows)
