@@ -106,7 +106,7 @@ def _refused_outside_system_tests(start, describe):
 
 @pytest.fixture
 def ros_domain():
-    """A ROS_DOMAIN_ID (1..100) held exclusively by this test while it runs."""
+    """Hold a ROS_DOMAIN_ID (1..100) for this test alone while it runs."""
     from pms_driver.processes import reserve_domain
 
     with reserve_domain() as domain:
@@ -122,8 +122,11 @@ def ros_env(ros_domain):
 
 @pytest.fixture
 def launch(ros_env, tmp_path):
-    """Start installed executables (``launch('pms_driver', 'driver', params={...})``);
-    every one still running is stopped at teardown (SIGINT, then SIGKILL)."""
+    """Start installed executables; every one still running is stopped at teardown.
+
+    ``launch('pms_driver', 'driver', params={...})`` starts one; teardown sends SIGINT,
+    then SIGKILL.
+    """
     from pms_driver.processes import NodeProcess, ros_arguments
 
     started = []
@@ -144,7 +147,7 @@ def launch(ros_env, tmp_path):
 
 @pytest.fixture
 def ros_node(ros_domain):
-    """An rclpy node in this test's domain, with its own context and executor.
+    """Make an rclpy node in this test's domain, with its own context and executor.
 
     Yields a ``RosProbe`` with ``.node``, ``.executor`` and ``spin_until(predicate, timeout)``.
     """

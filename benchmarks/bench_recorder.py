@@ -44,7 +44,7 @@ def payload() -> bytes:
 
 
 def publish(rate: float, count: int) -> int:
-    """Publisher process: send ``count`` messages at ``rate`` [1/s] once the recorder listens.
+    """Send ``count`` messages at ``rate`` [1/s] once the recorder listens (the publisher process).
 
     Prints ``published N achieved R`` (R in messages/s of the sending itself).
     """

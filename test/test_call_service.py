@@ -1,5 +1,8 @@
-"""The shared service call resends when a response is lost (a Fast DDS server drops it
-when it has not matched the client's response reader within 100 ms)."""
+"""The shared service call resends when a response is lost.
+
+A Fast DDS server drops it when it has not matched the client's response reader within
+100 ms.
+"""
 
 import pytest
 import rclpy

@@ -325,10 +325,12 @@ REALTIME_RATE = 500.0  # Hz: what the serial bridge runs at in the lab test
 
 @pytest.fixture(scope='module')
 def realtime_design(tmp_path_factory):
-    """Design for a realtime loop at REALTIME_RATE: MODEL with the Table-1 plant's lag
-    beyond the dominant pole as its delay (the residence time a1/a0 minus tau, 1.16 ms),
-    and the loop's hold and computation delay (half a period plus a period) as the CLI's
-    ``--loop-delay``, as the lab designs for realtime."""
+    """Design for a realtime loop at REALTIME_RATE, as the lab designs for realtime.
+
+    MODEL with the Table-1 plant's lag beyond the dominant pole as its delay (the
+    residence time a1/a0 minus tau, 1.16 ms), and the loop's hold and computation delay
+    (half a period plus a period) as the CLI's ``--loop-delay``.
+    """
     _, a1, a0 = motor_model.transfer_function().den[0][0]
     model = FirstOrderModel(k=MODEL.k, tau=MODEL.tau, delay=a1 / a0 - MODEL.tau,
                             method='dominant_pole + lag as delay')
@@ -339,9 +341,10 @@ def realtime_design(tmp_path_factory):
 @pytest.mark.parametrize('backend', ['sim', 'serial'])
 def test_realtime_velocity_step_meets_the_pi_specification(backend, design, realtime_design,
                                                            launch, ros_node, tmp_path):
-    """The velocity PI step in realtime, on the simulated motor and through the serial
-    bridge: within the PI specification on both, with the design for the loop's dead time
-    (the delay-free design, wn tau = 2, overshoots by some 20 % here).
+    """The velocity PI step in realtime, on the simulated motor and through the serial bridge.
+
+    Within the PI specification on both, with the design for the loop's dead time (the
+    delay-free design, wn tau = 2, overshoots by some 20 % here).
 
     The controller first regulates 0 rad/s; the step is a message on velocity_setpoint once
     ~/state shows it answering, so the step is not also the start-up of the controller
@@ -382,8 +385,10 @@ def test_realtime_velocity_step_meets_the_pi_specification(backend, design, real
         published = [-math.inf]
 
         def stepped():
-            """Publish the step, again every 0.2 s (a reader may match late) until the
-            controller shows it; true once the sample that answers it is recorded."""
+            """Publish the step until the controller shows it; true once its answer is recorded.
+
+            Again every 0.2 s: a reader may match late.
+            """
             if step_stamp() is None:
                 if time.monotonic() - published[0] > 0.2:
                     setpoint.publish(Float64(data=VELOCITY_STEP))

@@ -225,10 +225,12 @@ def test_a_bad_program_stops_the_experiment_with_one_line(launch, params, words)
 
 def test_identification_through_the_serial_bridge_finds_the_emulated_motor(
         launch, ros_node, tmp_path):
-    """Experiment and identifier in realtime against the serial backend at 500 Hz, the
-    bridge emulated on a pty with the ideal plant: every method finds k within 2 % of
+    """Experiment and identifier in realtime against the serial backend at 500 Hz.
+
+    The bridge emulated on a pty with the ideal plant: every method finds k within 2 % of
     Table 1, the step methods its dominant time constant within 2 % (the fitted delays take
-    the electrical pole and the realtime latency)."""
+    the electrical pole and the realtime latency).
+    """
     emulator = Emulator(tmp_path, '--preset', 'ideal')
     try:
         listener = Listener(ros_node)
@@ -262,10 +264,13 @@ def test_identification_through_the_serial_bridge_finds_the_emulated_motor(
 
 
 def test_the_program_waits_for_a_reader_of_what_it_drives(launch, ros_node):
-    """No program runs into the void: until something subscribes the experiment's target
-    (here velocity_setpoint, no controller yet) samples are not answered and no segment
-    starts; once a reader appears it is sent 0 until it has acknowledged one, then the
-    program starts from its first segment."""
+    """No program runs into the void.
+
+    Until something subscribes the experiment's target (here velocity_setpoint, no
+    controller yet) samples are not answered and no segment starts; once a reader appears
+    it is sent 0 until it has acknowledged one, then the program starts from its first
+    segment.
+    """
     node = ros_node.node
     marks = []
     node.create_subscription(String, SEGMENTS_TOPIC, marks.append, SEGMENTS_QOS)

@@ -18,8 +18,10 @@ RATE = 1000.0
 
 
 def write_experiment_bag(path):
-    """A bag of the lab's steps and three sines on the virtual PMS, without segment marks
-    (as a hand-made ``ros2 bag record`` would be), so the identifier detects them from u."""
+    """Write a bag of the lab's steps and three sines on the virtual PMS, without segment marks.
+
+    As a hand-made ``ros2 bag record`` would be, so the identifier detects them from u.
+    """
     program = Program.from_parameters({
         'sequence': ['step', 'sine'], 'step.amplitudes': [0.5, 1.0, 2.5],
         'sine.start_frequency': 20.0, 'sine.stop_frequency': 200.0, 'sine.per_decade': 2})

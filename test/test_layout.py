@@ -14,7 +14,7 @@ PREFIX = Path(os.environ['AMENT_PREFIX_PATH'].split(os.pathsep)[0])
 
 
 def console_scripts(package):
-    """(executable, module, function) of each console script in the package's setup.py."""
+    """Return (executable, module, function) of each console script in the package's setup.py."""
     tree = ast.parse((REPO / 'src' / package / 'setup.py').read_text())
     for node in ast.walk(tree):
         if isinstance(node, ast.Dict):

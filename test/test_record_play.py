@@ -1,5 +1,7 @@
-"""System tests of ``pms_ident recorder`` and ``pms_ident player``: real processes on a private
-domain, checked through the bags they write and the topics they publish."""
+"""System tests of ``pms_ident recorder`` and ``pms_ident player``: real processes.
+
+On a private domain, checked through the bags they write and the topics they publish.
+"""
 
 import runpy
 import subprocess
@@ -126,10 +128,13 @@ def driver_params(**overrides):
 
 
 def run_lockstep(launch, probe, recorder_params, *, samples):
-    """Record a lockstep run (the commander fixture answering): start the recorder, then
-    the driver once the recorder listens to voltage_command; the driver waits for its 3
-    joint_states subscribers (commander, recorder, probe). Returns the probe's joint_states
-    and the running recorder and driver once ``samples`` of them arrived."""
+    """Record a lockstep run, the commander fixture answering.
+
+    Start the recorder, then the driver once the recorder listens to voltage_command; the
+    driver waits for its 3 joint_states subscribers (commander, recorder, probe). Returns
+    the probe's joint_states and the running recorder and driver once ``samples`` of them
+    arrived.
+    """
     states = RawTopic(probe, JointState, '/joint_states', PROBE_QOS)
     recorder = launch('pms_ident', 'recorder', **recorder_params)
     wait_until_subscribed(probe, 'recorder', '/voltage_command')
@@ -344,7 +349,7 @@ def _text_file(tmp):
 
 
 def _truncated_header(tmp):
-    """The reference bag's MCAP file cut inside its header record."""
+    """Return the reference bag's MCAP file cut inside its header record."""
     (tmp / 'cut.mcap').write_bytes((REC_JS / 'rec_js_0.mcap').read_bytes()[:20])
     return tmp / 'cut.mcap'
 

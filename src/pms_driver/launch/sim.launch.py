@@ -5,7 +5,8 @@ comedi), ``preset`` (virtual_pms, ideal), ``rate_hz`` [Hz], ``time_mode`` (realt
 lockstep; lockstep needs the sim backend) and ``lockstep_subscribers``. Other driver
 parameters keep their defaults (see ``pms_driver.driver_node``). Included by the
 pms_controllers launch files; includes are not scoped, so these arguments can be given on
-their command line too."""
+their command line too.
+"""
 
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument

@@ -127,7 +127,7 @@ HARDWARE_PARAMS = {
 
 
 def _hardware_kwargs(values: dict, prefix: str) -> dict:
-    """Constructor keywords from ``prefix.*`` parameters; 0 / -1 sentinels become None."""
+    """Return constructor keywords from ``prefix.*`` parameters; 0 / -1 sentinels become None."""
     kwargs = {}
     for name, value in values.items():
         if not name.startswith(prefix):
@@ -141,7 +141,7 @@ def _hardware_kwargs(values: dict, prefix: str) -> dict:
 
 
 def _sim_params(preset_name: str) -> tuple[Param, ...]:
-    """The simulator's physical parameters as ``sim.<name>``, defaults from the preset."""
+    """Return the simulator's physical parameters as ``sim.<name>``, defaults from the preset."""
     defaults = preset(preset_name).as_flat_dict()
     specs = []
     for name, value in defaults.items():
@@ -280,7 +280,7 @@ class DriverNode(Node):
 
     # ---- commands and services ---------------------------------------------------------
     def _now(self) -> float:
-        """The gate's clock [s]: sample time in lockstep, monotonic time in realtime."""
+        """Return the gate's clock [s]: sample time in lockstep, monotonic time in realtime."""
         return self._time_ns * 1e-9 if self._lockstep else time.monotonic()
 
     def _on_command(self, msg: Float64) -> None:
@@ -317,8 +317,10 @@ class DriverNode(Node):
 
     # ---- lockstep engine ---------------------------------------------------------------
     def _try_start_lockstep(self) -> None:
-        """Publish sample 0 once the endpoints are matched here; start once every reader
-        has acknowledged it (polled by the start timer)."""
+        """Publish sample 0 once the endpoints match; start once every reader acknowledged it.
+
+        Polled by the start timer.
+        """
         if self._started:  # the EventsExecutor may deliver queued ticks of a destroyed timer
             return
         if not self._sample_zero_sent:

@@ -12,8 +12,10 @@ class BackendError(DriverError):
 
 
 class SampleMissed(BackendError):
-    """One sample did not arrive in time, but the device is connected and holds its output:
-    the driver skips the sample and keeps the command (the watchdog still runs)."""
+    """One sample did not arrive in time, but the device is connected and holds its output.
+
+    The driver skips the sample and keeps the command (the watchdog still runs).
+    """
 
 
 class BackendUnavailable(DriverError):

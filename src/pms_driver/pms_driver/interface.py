@@ -53,8 +53,10 @@ def time_message(nanoseconds: int) -> Time:
 
 
 def joint_state_message(sample: Sample, *, stamp_ns: int) -> JointState:
-    """Return the joint_states message of one sample (position rad, velocity rad/s,
-    effort = applied DAC voltage V), stamped at the sample instant ``stamp_ns``."""
+    """Return the joint_states message of one sample, stamped at the sample instant ``stamp_ns``.
+
+    Position rad, velocity rad/s, effort = the applied DAC voltage V.
+    """
     msg = JointState()
     msg.header.stamp = time_message(stamp_ns)
     msg.name = [JOINT_NAME]
@@ -65,8 +67,10 @@ def joint_state_message(sample: Sample, *, stamp_ns: int) -> JointState:
 
 
 def read_joint_state(msg: JointState) -> tuple[float, float, float, float] | None:
-    """Return (stamp [s], position [rad], velocity [rad/s], voltage [V]) of the motor joint,
-    or None when the message does not carry a complete, finite sample of it."""
+    """Return (stamp [s], position [rad], velocity [rad/s], voltage [V]) of the motor joint.
+
+    None when the message does not carry a complete, finite sample of it.
+    """
     try:
         index = list(msg.name).index(JOINT_NAME) if msg.name else 0
         values = (msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9,

@@ -1,5 +1,7 @@
-"""Node plumbing shared by every PMS node: parameter declaration and validation, main(),
-and a service call that survives a lost response (:func:`call_service`).
+"""Node plumbing shared by every PMS node: parameters, main(), a service call that resends.
+
+Parameter declaration and validation, main(), and a service call that survives a lost
+response (:func:`call_service`).
 
 Each node lists its parameters once as :class:`Param` records; :class:`ParameterBinding`
 declares them with descriptors (description with unit, range, read-only), validates every
@@ -220,8 +222,9 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None, *,
 
 def call_service(executor: Executor, client: Client, request: Any, *,
                  timeout: float = 30.0, resend_after: float = 5.0) -> Any:
-    """Call a service, spinning ``executor``, and send the request again every
-    ``resend_after`` until an answer comes.
+    """Call a service, spinning ``executor``; resend the request until an answer comes.
+
+    The request is sent again every ``resend_after``.
 
     A Fast DDS server whose response writer has not matched the client's reader within
     100 ms drops the response ("client will not receive response"), although

@@ -72,8 +72,11 @@ class CommandGate:
         return self._timed_out
 
     def select(self, *, now: float) -> float:
-        """Return the voltage to hold from ``now`` [s] on: 0 V when disabled or timed out,
-        otherwise the latest command clamped to +-max_voltage."""
+        """Return the voltage to hold from ``now`` [s] on.
+
+        0 V when disabled or timed out, otherwise the latest command clamped to
+        +-max_voltage.
+        """
         stale = not self._have_command or now - self._received_at > self.limits.command_timeout
         if stale and self._have_command and not self._timed_out:
             self.watchdog_trips += 1

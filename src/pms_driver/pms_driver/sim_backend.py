@@ -30,7 +30,7 @@ class SimBackend:
 
     @property
     def simulator(self) -> MotorSimulator:
-        """The simulator (after :meth:`open`)."""
+        """The simulator, once :meth:`open` made it."""
         assert self._sim is not None, 'open() first'
         return self._sim
 

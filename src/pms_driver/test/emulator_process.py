@@ -46,7 +46,7 @@ class Emulator:
             raise
 
     def readline(self, *, timeout):
-        """The next stdout line, waiting at most ``timeout`` [s] for it."""
+        """Return the next stdout line, waiting at most ``timeout`` [s] for it."""
         deadline = time.monotonic() + timeout
         fd = self.process.stdout.fileno()
         while b'\n' not in self._output:

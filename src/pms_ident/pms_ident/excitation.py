@@ -633,7 +633,7 @@ class ProgramRunner:
 
     @property
     def part(self) -> Part | None:
-        """The running part (None before the first sample and when done)."""
+        """The part running now: None before the first sample and when done."""
         return None if self._done or self._position < 0 else self._parts[self._position]
 
     @property

@@ -77,9 +77,10 @@ _FREQUENCY = (1e-3, 1e5)
 
 
 def _limits(limit: float) -> dict[str, tuple[float, float]]:
-    """Ranges shown by rqt_reconfigure and checked by rclpy, for a target whose commands
-    stay within +-``limit``; the program's own rules (cross-parameter ones too) are checked
-    by Program.validate."""
+    """Return the ranges rqt_reconfigure shows and rclpy checks, for commands within +-``limit``.
+
+    The program's own rules (cross-parameter ones too) are checked by Program.validate.
+    """
     amplitude, offset = (0.0, limit), (-limit, limit)
     return {
         'initial_rest': _TIME, 'final_rest': _TIME, 'step.hold': _TIME, 'step.rest': _TIME,
@@ -96,8 +97,10 @@ def _limits(limit: float) -> dict[str, tuple[float, float]]:
 
 
 def program_params(program: Program, *, unit: str = 'V') -> tuple[Param, ...]:
-    """Return the program parameters, with ``program``'s values as defaults; amplitudes
-    and offsets in the target's ``unit``."""
+    """Return the program parameters, with ``program``'s values as defaults.
+
+    Amplitudes and offsets in the target's ``unit``.
+    """
     limits = _limits(program.limit)
     return tuple(Param(name, value, PARAMETER_DESCRIPTIONS[name].replace('[V]', f'[{unit}]'),
                        limits=limits.get(name), read_only=True)
@@ -171,8 +174,11 @@ class ExperimentNode(Node):
             self.exit_code = 0
 
     def _answer_held_sample(self) -> None:
-        """Before the program: answer the held sample with 0 once the target has a
-        subscriber, or start the program with it once every reader acknowledged a 0."""
+        """Answer the held sample before the program runs.
+
+        With 0 once the target has a subscriber, or start the program with it once every
+        reader acknowledged a 0.
+        """
         msg = self._unanswered
         if msg is None or self.exit_code is not None:
             return

@@ -9,7 +9,7 @@ DT = 1e-3                 # s, the lab's 1 kHz sample rate
 
 
 def held_input(segments):
-    """t [s] on the DT grid over ``segments``, and u [V]: the command at t[k-1] held into u[k]."""
+    """Return t [s] on the DT grid over ``segments`` and u [V] (command t[k-1] held into u[k])."""
     start = segments[0].start
     t = start + DT * np.arange(round((segments[-1].end - start) / DT) + 1)
     u = np.zeros(t.size)

@@ -35,7 +35,7 @@ def _plant():
 
 
 def _experiment(start=1700000000.0):
-    """Steps (1 s hold, 1 s rest) then the 0.5 V sweep, each sine settled for >= 0.1 s."""
+    """Return steps (1 s hold, 1 s rest) then the 0.5 V sweep, each sine settled >= 0.1 s."""
     specs = [('rest', 1.0, {})]
     for amplitude in IDENTIFY + (HELD_OUT,):
         specs += [('step', 1.0, {'amplitude': amplitude}), ('rest', 1.0, {})]

@@ -163,7 +163,7 @@ def test_the_result_builds_a_model_file(tmp_path, nonlinear):
 
 
 def _rest_before_each_step_removed():
-    """Steps back to back with a sine-like ramp between, so no constant input precedes."""
+    """Return steps back to back with a sine-like ramp between: no constant input precedes."""
     segments = _plan([1.0])
     t, u, y = _record(segments)
     ramp = segment_span(t=t, start=segments[0].start + 0.4, end=segments[1].start)

@@ -13,7 +13,7 @@ DT = 1e-3                 # s
 
 
 def _loop(t, u, k, tau, initial):
-    """Reference: the exact ZOH recurrence one sample at a time."""
+    """Run the reference: the exact ZOH recurrence, one sample at a time."""
     x = [initial]
     for i in range(1, t.size):
         a = np.exp(-(t[i] - t[i - 1]) / tau)

@@ -23,7 +23,7 @@ SEGMENTS = [
 
 
 def _wire(**changes):
-    """A valid start mark as a JSON object, with top-level or segment keys changed."""
+    """Return a valid start mark as a JSON object, with top-level or segment keys changed."""
     data = json.loads(encode_mark(SegmentMark('start', SEGMENTS[1])))
     for key, value in changes.items():
         if key in data:

@@ -194,7 +194,7 @@ PRESETS: dict[str, SimulatorParameters] = {
 
 
 def preset(name: str) -> SimulatorParameters:
-    """Return the named preset ('ideal' or 'virtual_pms').
+    """Return the named preset: 'ideal' or 'virtual_pms'.
 
     Raises
     ------

@@ -152,8 +152,10 @@ class MotorSimulator:
         self._kt = m.torque_constant
 
     def reset(self, *, position: float = 0.0, velocity: float = 0.0) -> Sample:
-        """Put the rotor at ``position`` [rad] and ``velocity`` [rad/s], at rest electrically,
-        restart the time and the noise sequence, and return the measurement."""
+        """Put the rotor at ``position`` [rad] and ``velocity`` [rad/s]; return the measurement.
+
+        At rest electrically; the time and the noise sequence restart.
+        """
         self._theta = float(position)
         self._w = float(velocity)
         self._i = 0.0

@@ -173,9 +173,11 @@ class BagReader:
         return heapq.merge(*streams, key=operator.attrgetter('log_time_ns'))
 
     def payload_table(self, topic: str):
-        """Return (log times [ns], payload rows) of a fixed-size topic in log-time order,
-        read in bulk (:meth:`McapStorage.payload_table`), or None to read it message by
-        message instead."""
+        """Return (log times [ns], payload rows) of a fixed-size topic in log-time order.
+
+        Read in bulk (:meth:`McapStorage.payload_table`); None to read it message by
+        message instead.
+        """
         import numpy as np
 
         parts = [getattr(storage, 'payload_table', lambda _topic: None)(topic)

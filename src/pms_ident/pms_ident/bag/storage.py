@@ -177,7 +177,7 @@ class McapStorage:
         return np.concatenate(times).astype(np.int64), np.concatenate(rows)
 
     def _chunk_records(self, index) -> bytes:
-        """The uncompressed records of the chunk that ``index`` points to."""
+        """Return the uncompressed records of the chunk that ``index`` points to."""
         self._stream.seek(index.chunk_start_offset)
         raw = self._stream.read(index.chunk_length)
         # opcode, record length, start, end, uncompressed size, crc, compression, records
