@@ -27,7 +27,7 @@ from pms_ident.bag import BagWriter, make_qos_profile
 from pms_ident.excitation import Program, load_program
 from pms_ident.experiment_node import EXIT_INTERRUPTED, SEGMENTS_QOS
 from pms_ident.identifier_node import MODEL_QOS
-from pms_ident.segments import SEGMENTS_TOPIC, decode_mark
+from pms_ident.segment_marks import SEGMENTS_TOPIC, decode_mark
 from pms_sim.first_order import load_model
 from pms_sim.simulator import Sample
 

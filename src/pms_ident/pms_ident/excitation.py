@@ -4,7 +4,7 @@ A :class:`Program` is read from flat ROS-parameter-style values (``step.amplitud
 ``sine.start_frequency``, ...; :meth:`Program.from_parameters`) or from a YAML file
 (:func:`load_program`), validated, and expanded into :class:`Part` s: rests, steps, sines,
 chirps and PRBS stretches, each with its duration. :meth:`Program.segments` places them on
-the planned time line as :class:`pms_ident.segments.Segment` s and
+the planned time line as :class:`pms_ident.segment_marks.Segment` s and
 :meth:`Program.command_at` gives the voltage planned at any time.
 
 On a rig the samples decide the timing: :class:`ProgramRunner` is fed each sample instant
@@ -12,7 +12,7 @@ On a rig the samples decide the timing: :class:`ProgramRunner` is fed each sampl
 answer that sample with plus the segment marks to publish. Each part starts at the sample
 instant where the previous one has lasted its duration, so a segment always lasts at least
 its planned duration (a sine holds its whole cycles) and the marks carry the actual sample
-instants, as :mod:`pms_ident.segments` requires. Time is counted from the first sample.
+instants, as :mod:`pms_ident.segment_marks` requires. Time is counted from the first sample.
 
 Parameters (all voltages [V], times [s], frequencies [rad/s])
 -------------------------------------------------------------
@@ -49,7 +49,7 @@ from typing import Any, Mapping
 import yaml
 
 from pms_ident.errors import PmsIdentError
-from pms_ident.segments import Segment, SegmentMark
+from pms_ident.segment_marks import Segment, SegmentMark
 
 __all__ = ['MAX_VOLTAGE', 'TARGETS',
            'BLOCKS', 'PARAMETER_DESCRIPTIONS', 'ProgramError', 'StepBlock',
@@ -286,11 +286,11 @@ class Part:
     Parameters
     ----------
     kind : {'rest', 'step', 'sine', 'chirp', 'prbs'}
-        What the input does (see :mod:`pms_ident.segments`).
+        What the input does (see :mod:`pms_ident.segment_marks`).
     duration : float
         Planned length [s], > 0.
     amplitude, offset : float
-        As in :class:`pms_ident.segments.Segment` [V].
+        As in :class:`pms_ident.segment_marks.Segment` [V].
     frequency : float
         Sine frequency, or a chirp's start frequency [rad/s].
     settle_cycles, measured_cycles : int
@@ -330,7 +330,7 @@ class Part:
     def command(self, time: float, *, segment: Segment) -> float:
         """Return the voltage [V] commanded at ``time`` [s] within ``segment`` (this part).
 
-        Rests, steps and sines follow :meth:`pms_ident.segments.Segment.command`, the law
+        Rests, steps and sines follow :meth:`pms_ident.segment_marks.Segment.command`, the law
         identification assumes; chirps and PRBS follow this module's laws.
         """
         if self.kind == 'chirp':

@@ -6,7 +6,7 @@ Subscribes ``joint_states`` and answers *every* sample with one ``voltage_comman
 the sample's stamp by :class:`pms_ident.excitation.ProgramRunner`, so it runs unchanged
 against a realtime driver and a lockstep one (which waits for exactly one answer per
 sample), and under ``use_sim_time``. Times count from the first sample of the program.
-Publishes the segment marks on ``experiment/segments`` (:mod:`pms_ident.segments`;
+Publishes the segment marks on ``experiment/segments`` (:mod:`pms_ident.segment_marks`;
 :data:`SEGMENTS_QOS`), logs each segment as it starts, and exits with code 0 once the
 program is done, leaving 0 on the target (V, or a setpoint of 0).
 
@@ -51,7 +51,7 @@ from pms_driver.node_tools import Param, ParameterBinding, StartupError, run_nod
 from pms_ident.excitation import (
     PARAMETER_DESCRIPTIONS, TARGETS, Program, ProgramError, ProgramRunner, describe,
     load_program)
-from pms_ident.segments import SEGMENTS_TOPIC, SegmentMark, encode_mark
+from pms_ident.segment_marks import SEGMENTS_TOPIC, SegmentMark, encode_mark
 
 __all__ = ['SEGMENTS_QOS', 'EXIT_INTERRUPTED', 'ExperimentNode', 'main']
 

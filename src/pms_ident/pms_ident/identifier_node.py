@@ -42,7 +42,7 @@ from pms_ident import pipeline
 from pms_ident.errors import PmsIdentError
 from pms_ident.excitation import MAX_VOLTAGE
 from pms_ident.experiment_node import SEGMENTS_QOS
-from pms_ident.segments import SEGMENTS_TOPIC, SegmentFormatError, decode_mark
+from pms_ident.segment_marks import SEGMENTS_TOPIC, SegmentFormatError, decode_mark
 from pms_sim.errors import PmsSimError
 
 __all__ = ['IDENTIFIER_SAMPLE_QOS', 'MODEL_QOS', 'IDENTIFIER_PARAMS', 'IdentifierNode', 'main']

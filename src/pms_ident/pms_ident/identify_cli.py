@@ -25,7 +25,7 @@ from collections.abc import Sequence
 from pms_ident import pipeline
 from pms_ident.bag import BagReader, decode, read_joint_states
 from pms_ident.errors import BagError, PmsIdentError
-from pms_ident.segments import SEGMENTS_TOPIC, decode_mark
+from pms_ident.segment_marks import SEGMENTS_TOPIC, decode_mark
 from pms_sim.errors import PmsSimError
 
 __all__ = ['main', 'read_recording']

@@ -313,7 +313,7 @@ def _from_first_command(data: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
 def _sine_setpoint(bag: Path, t: np.ndarray) -> np.ndarray:
     """Return the setpoint the experiment commanded, rebuilt from its recorded segment marks."""
     from pms_ident.identify_cli import read_recording
-    from pms_ident.segments import segments_from_marks
+    from pms_ident.segment_marks import segments_from_marks
 
     recording = read_recording(str(bag))
     segments = segments_from_marks(recording.marks)

@@ -37,7 +37,7 @@ import numpy as np
 from pms_ident.identification import (
     FrequencyResult, IdentificationError, StepIdentification, ValidationResult, find_segments,
     identify_frequency, identify_steps, validate_model)
-from pms_ident.segments import Segment, SegmentMark, segments_from_marks
+from pms_ident.segment_marks import Segment, SegmentMark, segments_from_marks
 from pms_sim.first_order import FirstOrderModel, save_model
 
 __all__ = ['METHODS', 'VALIDATION_TOLERANCE', 'Recording', 'SampleBuffer', 'MethodResult',

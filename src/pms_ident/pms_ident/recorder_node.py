@@ -42,7 +42,7 @@ from pms_driver.node_tools import Param, ParameterBinding, StartupError, run_nod
 from pms_ident.bag import BagWriter, make_qos_profile
 from pms_ident.bag.mcap_file import DEFAULT_CHUNK_SIZE
 from pms_ident.errors import BagError
-from pms_ident.segments import SEGMENTS_TOPIC
+from pms_ident.segment_marks import SEGMENTS_TOPIC
 
 __all__ = ['DEFAULT_TOPICS', 'QUEUE_DEPTH', 'RecorderNode', 'default_output', 'recorder_params',
            'message_class', 'offered_profile', 'parse_custom_data', 'subscription_qos', 'main']

@@ -9,7 +9,7 @@ import pytest
 
 from pms_ident.identification import (
     TAU_DEFINITION_FREQUENCY, IdentificationError, fit_sine, identify_frequency, segment_span)
-from pms_ident.segments import Segment
+from pms_ident.segment_marks import Segment
 from pms_sim.first_order import load_model, save_model
 
 from first_order_data import DT, K, TAU, record as _record

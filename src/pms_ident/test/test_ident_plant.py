@@ -15,7 +15,7 @@ import pytest
 
 from pms_ident.identification import (
     detect_segments, identify_frequency, identify_steps, validate_model)
-from pms_ident.segments import Segment
+from pms_ident.segment_marks import Segment
 
 from first_order_data import DT, held_input
 

@@ -10,7 +10,7 @@ from pms_ident.errors import PmsIdentError
 from pms_ident.identification import (
     IdentificationError, check_recording, detect_segments, find_segments, identify_frequency,
     identify_steps, segment_span, simulate_first_order, validate_model)
-from pms_ident.segments import Segment
+from pms_ident.segment_marks import Segment
 
 DT = 1e-3  # s, the lab's 1 kHz sample rate
 

@@ -10,7 +10,7 @@ import scipy.signal
 from pms_ident.identification import (
     TAU_DEFINITION_STEP, IdentificationError, identify_step, identify_steps, segment_span,
     simulate_first_order)
-from pms_ident.segments import Segment
+from pms_ident.segment_marks import Segment
 from pms_sim.first_order import load_model, save_model
 
 from first_order_data import DT, K, TAU, record as _record

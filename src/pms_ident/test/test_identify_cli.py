@@ -9,7 +9,7 @@ from pms_ident.bag import BagWriter, make_qos_profile
 from pms_ident.bag.synthetic import joint_state_cdr
 from pms_ident.excitation import Program, ProgramRunner
 from pms_ident.pipeline import METHODS, Recording, identify
-from pms_ident.segments import encode_mark
+from pms_ident.segment_marks import encode_mark
 from pms_sim.first_order import load_model
 from pms_sim.parameters import preset
 from pms_sim.simulator import simulate

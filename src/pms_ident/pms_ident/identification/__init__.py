@@ -2,7 +2,7 @@
 
 Inputs are numpy arrays of one synchronous recording: ``t`` [s], ``u`` [V] (the voltage held
 over the interval that ended at each sample, u[k] on (t[k-1], t[k]]) and ``y`` [rad/s],
-plus optionally the experiment's segment marks (:mod:`pms_ident.segments`).
+plus optionally the experiment's segment marks (:mod:`pms_ident.segment_marks`).
 
 - :mod:`.segmentation`: check a recording, find its segments from marks or from u alone;
 - :mod:`.step`: step method (log-slope, as the handout, and nonlinear least squares);

@@ -49,7 +49,7 @@ import scipy.optimize
 
 from pms_ident.identification.errors import IdentificationError
 from pms_ident.identification.segmentation import check_recording, find_segments, segment_span
-from pms_ident.segments import Segment, SegmentFormatError
+from pms_ident.segment_marks import Segment, SegmentFormatError
 from pms_sim.first_order import FirstOrderModel
 
 __all__ = ['TAU_DEFINITION_FREQUENCY', 'SineFit', 'FrequencyPoint', 'FrequencyResult',

@@ -3,7 +3,7 @@
 A recording is three equally long arrays of one synchronous experiment: ``t`` [s] strictly
 increasing, ``u`` [V] the voltage held over the interval that *ended* at each sample (u[k]
 acted on (t[k-1], t[k]], SPEC §3) and ``y`` [rad/s] the tachometer speed. A segment owns the
-samples with ``start < t <= end`` (see :mod:`pms_ident.segments`).
+samples with ``start < t <= end`` (see :mod:`pms_ident.segment_marks`).
 
 Detection from the input (a bag from a hand-made experiment) looks for
 
@@ -16,7 +16,7 @@ Detection from the input (a bag from a hand-made experiment) looks for
   that a sine explains (fit >= 90 %) are ``sine`` segments, their frequency refined by
   least squares on the samples. A sine that fills the stretch between two holds runs from
   the one to the other; its start is moved one sample earlier when its phase shows it was
-  commanded as offset + A sin(w (t - start)) (:meth:`pms_ident.segments.Segment.command`),
+  commanded as offset + A sin(w (t - start)) (:meth:`pms_ident.segment_marks.Segment.command`),
   whose first sample sits at the offset and so looks like part of the hold. Back-to-back
   sines of different frequencies are split at the crossing where the period changes. The
   first quarter of the whole cycles (at least one) is marked as settling.
@@ -34,7 +34,7 @@ import numpy as np
 import scipy.optimize
 
 from pms_ident.identification.errors import IdentificationError
-from pms_ident.segments import Segment
+from pms_ident.segment_marks import Segment
 
 __all__ = ['MIN_SAMPLES', 'check_recording', 'segment_span', 'find_segments',
            'detect_segments']
@@ -129,7 +129,7 @@ def find_segments(*, t: np.ndarray, u: np.ndarray, segments: Sequence[Segment] |
     u : array_like
         Input voltage [V] (u[k] held over (t[k-1], t[k]]).
     segments : sequence of Segment, optional
-        The experiment's marks (:func:`pms_ident.segments.segments_from_marks`). Segments
+        The experiment's marks (:func:`pms_ident.segment_marks.segments_from_marks`). Segments
         outside the recording are dropped, ends beyond it are cut to its last sample.
         Without marks the segments are detected from u (:func:`detect_segments`).
     min_hold, min_step, min_cycles, tolerance

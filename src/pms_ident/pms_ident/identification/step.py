@@ -43,7 +43,7 @@ import scipy.optimize
 
 from pms_ident.identification.errors import IdentificationError
 from pms_ident.identification.segmentation import check_recording, find_segments, segment_span
-from pms_ident.segments import Segment
+from pms_ident.segment_marks import Segment
 from pms_sim.first_order import FirstOrderModel
 
 __all__ = ['TAU_DEFINITION_STEP', 'TAU_DEFINITION_STEP_NONLINEAR', 'StepNonlinearFit',

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from pms_ident.errors import PmsIdentError
-from pms_ident.segments import (
+from pms_ident.segment_marks import (
     FORMAT, SEGMENTS_TOPIC, Segment, SegmentFormatError, SegmentMark, decode_mark,
     encode_mark, segments_from_marks)
 
