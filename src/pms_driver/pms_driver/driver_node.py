@@ -157,7 +157,7 @@ HARDWARE_PARAMS = {
 
 
 def _hardware_kwargs(values: dict, prefix: str) -> dict:
-    """Constructor keywords from ``prefix.*`` parameters; 0 / -1 sentinels become None."""
+    """Return constructor keywords from ``prefix.*`` parameters; 0 / -1 sentinels become None."""
     kwargs = {}
     for name, value in values.items():
         if not name.startswith(prefix):
@@ -171,7 +171,7 @@ def _hardware_kwargs(values: dict, prefix: str) -> dict:
 
 
 def _sim_params(preset_name: str) -> tuple[Param, ...]:
-    """The simulator's physical parameters as ``sim.<name>``, defaults from the preset."""
+    """Return the simulator's physical parameters as ``sim.<name>``, defaults from the preset."""
     defaults = preset(preset_name).as_flat_dict()
     specs = []
     for name, value in defaults.items():
@@ -187,10 +187,14 @@ def _flat(values: dict) -> dict:
 
 
 class DriverNode(Node):
-    """The driver: a backend, a command gate, and the realtime or lockstep engine."""
+    """The driver: a backend, a command gate, and the realtime or lockstep engine.
 
-    def __init__(self, *, backend: Backend | None = None) -> None:
-        super().__init__('pms_driver')
+    ``backend`` replaces the one the parameters choose; ``kwargs`` go to ``Node``
+    (``context``, ``parameter_overrides``, ``cli_args``: a node-tier test runs it in-process).
+    """
+
+    def __init__(self, *, backend: Backend | None = None, **kwargs) -> None:
+        super().__init__('pms_driver', **kwargs)
         self._params = ParameterBinding(self, DRIVER_PARAMS, validate=self._check_driver,
                                         apply=self._apply_driver)
         values = self._params.values
@@ -295,9 +299,8 @@ class DriverNode(Node):
                                       'samples are not published')
         if 'rate_hz' in changed:
             self._period_ns = round(1e9 / values['rate_hz'])
-            if isinstance(self._backend, SimBackend):
-                with self._lock:
-                    self._backend.reconfigure(sample_time=self._period_ns * 1e-9)
+            with self._lock:
+                self._backend.reconfigure(sample_time=self._period_ns * 1e-9)
         if 'lockstep_timeout' in changed and self._lockstep:
             self.destroy_timer(self._wait_timer)
             self._wait_timer = self.create_timer(values['lockstep_timeout'],
@@ -318,7 +321,7 @@ class DriverNode(Node):
 
     # ---- commands and services ---------------------------------------------------------
     def _now(self) -> float:
-        """The gate's clock [s]: sample time in lockstep, monotonic time in realtime."""
+        """Return the gate's clock [s]: sample time in lockstep, monotonic time in realtime."""
         return self._time_ns * 1e-9 if self._lockstep else time.monotonic()
 
     def _on_command(self, msg: Float64, info: dict) -> None:
@@ -378,8 +381,10 @@ class DriverNode(Node):
 
     # ---- lockstep engine ---------------------------------------------------------------
     def _try_start_lockstep(self) -> None:
-        """Publish sample 0 once the endpoints are matched here; start once every reader
-        has acknowledged it (polled by the start timer)."""
+        """Publish sample 0 once the endpoints match; start once every reader acknowledged it.
+
+        Polled by the start timer.
+        """
         if self._started:  # the EventsExecutor may deliver queued ticks of a destroyed timer
             return
         if not self._sample_zero_sent:
@@ -464,8 +469,10 @@ class DriverNode(Node):
             self._apply_realtime(self._gate.select(now=self._now()))
 
     def _apply_commands_until(self, deadline: int) -> None:
-        """Until ``deadline`` [monotonic ns]: apply the first command that arrives, then
-        sleep; later commands of the period wait for the tick (newest wins)."""
+        """Apply the first command that arrives before ``deadline`` [monotonic ns], then sleep.
+
+        Later commands of the period wait for the tick (newest wins).
+        """
         remaining = deadline - time.monotonic_ns()
         if remaining > 0 and self._command_ready.wait(remaining * 1e-9):
             self._apply_realtime(self._gate.select(now=self._now()))
@@ -549,9 +556,7 @@ class DriverNode(Node):
             'faults': self._faults, 'last_fault': self._last_fault,
             'missed_samples': self._missed_samples, 'enabled': gate.enabled,
         }
-        counters = getattr(self._backend, 'counters', None)
-        if counters is not None:
-            values.update({f'device_{key}': value for key, value in counters().items()})
+        values.update({f'device_{key}': value for key, value in self._backend.counters().items()})
         status = DiagnosticStatus(level=level, name=interface.DIAGNOSTIC_NAME, message=message,
                                   hardware_id=f'pms-{self._params["backend"]}',
                                   values=[KeyValue(key=k, value=str(v))

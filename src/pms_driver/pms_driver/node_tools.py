@@ -146,8 +146,11 @@ def check_parameter_file(path: str) -> dict:
 
 
 def _key_matches(key: str, fully_qualified_name: str) -> bool:
-    """Whether a parameter-file node key (``/**``, ``/ns/node``, ``node``, wildcards) names
-    the node, with rcl's rules: ``*`` is one name token, ``/**`` any number of them."""
+    """Return whether a parameter-file node key names the node.
+
+    Keys are ``/**``, ``/ns/node``, ``node`` or have wildcards, with rcl's rules: ``*`` is
+    one name token, ``/**`` any number of them.
+    """
     key = key if key.startswith('/') else '/' + key
     pattern = ''
     for part in re.split(r'(/\*\*|\*)', key):
@@ -161,7 +164,7 @@ def _key_matches(key: str, fully_qualified_name: str) -> bool:
 
 
 def _rcl_error_line(error: Exception) -> str:
-    """The user's part of an rcl argument error, without rcl's source locations."""
+    """Return the user's part of an rcl argument error, without rcl's source locations."""
     text = ' '.join(str(error).split())
     text = re.sub(r',? at /\S+:\d+', '', text).replace('failed to initialize rcl: ', '')
     return text.replace('Error: error not set', 'no value after :=').rstrip(' .,')
@@ -371,8 +374,9 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None, *,
 
 def call_service(executor: Executor, client: Client, request: Any, *,
                  timeout: float = 30.0, resend_after: float = 5.0) -> Any:
-    """Call a service, spinning ``executor``, and send the request again every
-    ``resend_after`` until an answer comes.
+    """Call a service, spinning ``executor``; resend the request until an answer comes.
+
+    The request is sent again every ``resend_after``.
 
     A Fast DDS server whose response writer has not matched the client's reader within
     100 ms drops the response ("client will not receive response"), although

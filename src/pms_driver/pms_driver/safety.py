@@ -80,8 +80,11 @@ class CommandGate:
         return self._timed_out
 
     def select(self, *, now: float) -> float:
-        """Return the voltage to hold from ``now`` [s] on: 0 V when disabled, timed out or
-        in a commander conflict, otherwise the latest command clamped to +-max_voltage."""
+        """Return the voltage to hold from ``now`` [s] on.
+
+        0 V when disabled, timed out or in a commander conflict, otherwise the latest
+        command clamped to +-max_voltage.
+        """
         latest = self._latest
         self._taken = True
         stale = latest is None or now - latest[1] > self.limits.command_timeout

@@ -30,7 +30,7 @@ class SimBackend:
 
     @property
     def simulator(self) -> MotorSimulator:
-        """The simulator (after :meth:`open`)."""
+        """The simulator, once :meth:`open` made it."""
         assert self._sim is not None, 'open() first'
         return self._sim
 
@@ -58,6 +58,10 @@ class SimBackend:
 
     def state(self) -> str:
         return 'ok (simulated)'
+
+    def counters(self) -> dict[str, int]:
+        """Return no counters: the simulator has no device to count faults of."""
+        return {}
 
     def close(self) -> None:
         self._held = 0.0

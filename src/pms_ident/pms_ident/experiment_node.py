@@ -6,7 +6,7 @@ Subscribes ``joint_states`` and answers *every* sample with one ``voltage_comman
 the sample's stamp by :class:`pms_ident.excitation.ProgramRunner`, so it runs unchanged
 against a realtime driver and a lockstep one (which waits for exactly one answer per
 sample), and under ``use_sim_time``. Times count from the first sample of the program.
-Publishes the segment marks on ``experiment/segments`` (:mod:`pms_ident.segments`;
+Publishes the segment marks on ``experiment/segments`` (:mod:`pms_ident.segment_marks`;
 :data:`SEGMENTS_QOS`), logs each segment as it starts, and exits with code 0 once the
 program is done, leaving 0 on the target (V, or a setpoint of 0).
 
@@ -51,7 +51,7 @@ from pms_driver.node_tools import Param, ParameterBinding, StartupError, run_nod
 from pms_ident.excitation import (
     PARAMETER_DESCRIPTIONS, TARGETS, Program, ProgramError, ProgramRunner, describe,
     load_program)
-from pms_ident.segments import SEGMENTS_TOPIC, SegmentMark, encode_mark
+from pms_ident.segment_marks import SEGMENTS_TOPIC, SegmentMark, encode_mark
 
 __all__ = ['SEGMENTS_QOS', 'EXIT_INTERRUPTED', 'ExperimentNode', 'main']
 
@@ -77,9 +77,10 @@ _FREQUENCY = (1e-3, 1e5)
 
 
 def _limits(limit: float) -> dict[str, tuple[float, float]]:
-    """Ranges shown by rqt_reconfigure and checked by rclpy, for a target whose commands
-    stay within +-``limit``; the program's own rules (cross-parameter ones too) are checked
-    by Program.validate."""
+    """Return the ranges rqt_reconfigure shows and rclpy checks, for commands within +-``limit``.
+
+    The program's own rules (cross-parameter ones too) are checked by Program.validate.
+    """
     amplitude, offset = (0.0, limit), (-limit, limit)
     return {
         'initial_rest': _TIME, 'final_rest': _TIME, 'step.hold': _TIME, 'step.rest': _TIME,
@@ -96,8 +97,10 @@ def _limits(limit: float) -> dict[str, tuple[float, float]]:
 
 
 def program_params(program: Program, *, unit: str = 'V') -> tuple[Param, ...]:
-    """Return the program parameters, with ``program``'s values as defaults; amplitudes
-    and offsets in the target's ``unit``."""
+    """Return the program parameters, with ``program``'s values as defaults.
+
+    Amplitudes and offsets in the target's ``unit``.
+    """
     limits = _limits(program.limit)
     return tuple(Param(name, value, PARAMETER_DESCRIPTIONS[name].replace('[V]', f'[{unit}]'),
                        limits=limits.get(name), read_only=True)
@@ -171,8 +174,11 @@ class ExperimentNode(Node):
             self.exit_code = 0
 
     def _answer_held_sample(self) -> None:
-        """Before the program: answer the held sample with 0 once the target has a
-        subscriber, or start the program with it once every reader acknowledged a 0."""
+        """Answer the held sample before the program runs.
+
+        With 0 once the target has a subscriber, or start the program with it once every
+        reader acknowledged a 0.
+        """
         msg = self._unanswered
         if msg is None or self.exit_code is not None:
             return

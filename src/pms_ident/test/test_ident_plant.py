@@ -15,7 +15,7 @@ import pytest
 
 from pms_ident.identification import (
     detect_segments, identify_frequency, identify_steps, validate_model)
-from pms_ident.segments import Segment
+from pms_ident.segment_marks import Segment
 
 from first_order_data import DT, held_input
 
@@ -35,7 +35,7 @@ def _plant():
 
 
 def _experiment(start=1700000000.0):
-    """Steps (1 s hold, 1 s rest) then the 0.5 V sweep, each sine settled for >= 0.1 s."""
+    """Return steps (1 s hold, 1 s rest) then the 0.5 V sweep, each sine settled >= 0.1 s."""
     specs = [('rest', 1.0, {})]
     for amplitude in IDENTIFY + (HELD_OUT,):
         specs += [('step', 1.0, {'amplitude': amplitude}), ('rest', 1.0, {})]

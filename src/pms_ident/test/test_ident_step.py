@@ -10,7 +10,7 @@ import scipy.signal
 from pms_ident.identification import (
     TAU_DEFINITION_STEP, IdentificationError, identify_step, identify_steps, segment_span,
     simulate_first_order)
-from pms_ident.segments import Segment
+from pms_ident.segment_marks import Segment
 from pms_sim.first_order import load_model, save_model
 
 from first_order_data import DT, K, TAU, record as _record
@@ -163,7 +163,7 @@ def test_the_result_builds_a_model_file(tmp_path, nonlinear):
 
 
 def _rest_before_each_step_removed():
-    """Steps back to back with a sine-like ramp between, so no constant input precedes."""
+    """Return steps back to back with a sine-like ramp between: no constant input precedes."""
     segments = _plan([1.0])
     t, u, y = _record(segments)
     ramp = segment_span(t=t, start=segments[0].start + 0.4, end=segments[1].start)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from pms_ident.errors import PmsIdentError
-from pms_ident.segments import (
+from pms_ident.segment_marks import (
     FORMAT, SEGMENTS_TOPIC, Segment, SegmentFormatError, SegmentMark, decode_mark,
     encode_mark, segments_from_marks)
 
@@ -23,7 +23,7 @@ SEGMENTS = [
 
 
 def _wire(**changes):
-    """A valid start mark as a JSON object, with top-level or segment keys changed."""
+    """Return a valid start mark as a JSON object, with top-level or segment keys changed."""
     data = json.loads(encode_mark(SegmentMark('start', SEGMENTS[1])))
     for key, value in changes.items():
         if key in data:
