@@ -13,8 +13,16 @@ writer then:
   metadata indexes, summary offsets of the non-empty groups) and a Footer with the summary
   CRC.
 
-Unlike libmcap 1.3.0 the file is flushed after every chunk, so a writer killed with SIGKILL
-leaves every completed chunk readable (:mod:`pms_ident.bag.reader` recovers them).
+Unlike libmcap 1.3.0:
+
+- a chunk is also closed once it spans ``chunk_duration_ns`` of log time, and each chunk is
+  written with one unbuffered write, so a writer killed with SIGKILL loses at most the
+  open chunk (:mod:`pms_ident.bag.reader` recovers every complete one);
+- a failed write (ENOSPC, EFBIG, EIO) is rolled back: the file is cut back to the end of
+  the last record group written whole, the statistics count only what is on disk, and the
+  caller can still :meth:`McapFileWriter.close` the file -- dropping the newest chunks with
+  :meth:`McapFileWriter.drop_last_chunk` when even the summary does not fit.
+
 Messages are packed with one ``struct`` call each; the other records use :mod:`mcap.records`.
 """
 
@@ -43,6 +51,10 @@ DEFAULT_CHUNK_SIZE = 768 * 1024
 _MESSAGE_HEAD = struct.Struct('<BQHIQQ')
 _MESSAGE_FIELDS = _MESSAGE_HEAD.size - 9
 _FOOTER_HEAD = struct.Struct('<BQQQ')
+# opcode, record length, data section CRC
+_DATA_END_SIZE = 1 + 8 + 4
+# a chunk deadline no log time reaches [ns]
+_NEVER = 2**64
 
 
 class McapFileWriter:
@@ -51,32 +63,52 @@ class McapFileWriter:
     Parameters
     ----------
     stream : BinaryIO
-        A file opened for binary writing, positioned at 0; closed by :meth:`close`.
+        A file opened for unbuffered binary writing (``open(path, 'wb', buffering=0)``),
+        positioned at 0; closed by :meth:`close` or :meth:`abandon`. Unbuffered, so that a
+        failed write leaves nothing behind in a buffer and the file can be cut back.
     profile : str
         Header profile, ``ros2`` for rosbag2.
     library : str
         Header library string.
     chunk_size : int
         A chunk is closed once its records reach this size [bytes].
+    chunk_duration_ns : int, optional
+        A chunk is also closed once its messages span this much log time [ns] (after the
+        message that reached it); None for size only, as libmcap.
+
+    Raises
+    ------
+    OSError
+        The magic and header cannot be written.
     """
 
     def __init__(self, stream: BinaryIO, *, profile: str, library: str,
-                 chunk_size: int = DEFAULT_CHUNK_SIZE) -> None:
+                 chunk_size: int = DEFAULT_CHUNK_SIZE,
+                 chunk_duration_ns: int | None = None) -> None:
         self._stream = stream
         self._chunk_size = chunk_size
-        self._offset = 0
-        self._chunk = bytearray()
-        self._chunk_index: dict[int, list[tuple[int, int]]] = {}
-        self._chunk_span = _Span()
+        self._chunk_duration = _NEVER if chunk_duration_ns is None else chunk_duration_ns
+        self._offset = 0  # end of the last record group written whole [bytes]
         self._schemas: list[Schema] = []
         self._channels: list[Channel] = []
-        self._written_schemas: set[int] = set()
+        # on disk: the chunks, and what they hold
+        self._chunks: list[_ChunkRecord] = []
         self._counts: dict[int, int] = {}
+        self._written_schemas: set[int] = set()
         self._span = _Span()
-        self._chunk_indexes: list[ChunkIndex] = []
         self._metadata_indexes: list[MetadataIndex] = []
-        self._put(MAGIC)
-        self._put(_record_bytes(Header(profile=profile, library=library)))
+        self._new_chunk()
+        self._put(MAGIC + _record_bytes(Header(profile=profile, library=library)))
+
+    @property
+    def channel_counts(self) -> dict[int, int]:
+        """Messages per channel id in the chunks on disk (not the open chunk)."""
+        return dict(self._counts)
+
+    @property
+    def span(self) -> tuple[int, int, int]:
+        """(count, first, last log time [ns]) of the messages on disk; (0, 0, 0) if none."""
+        return self._span.count, self._span.start, self._span.end
 
     def add_schema(self, *, name: str, encoding: str, data: bytes) -> int:
         """Register a schema; it is written before the first message that uses it.
@@ -106,8 +138,8 @@ class McapFileWriter:
         return channel_id
 
     def write_message(self, channel_id: int, data: bytes, log_time: int, publish_time: int,
-                      sequence: int = 0) -> None:
-        """Append a message to the open chunk, closing the chunk when it is full.
+                      sequence: int = 0) -> bool:
+        """Append a message to the open chunk; write the chunk when it is full or long.
 
         Parameters
         ----------
@@ -119,24 +151,53 @@ class McapFileWriter:
             Receive and publish time [ns since the epoch].
         sequence : int
             Message sequence number (uint32).
+
+        Returns
+        -------
+        bool
+            True if the chunk was written to the file with this message.
+
+        Raises
+        ------
+        OSError
+            The chunk could not be written; the open chunk (this message included) is
+            dropped and the file is back at the end of the previous chunk.
         """
-        if channel_id not in self._counts:
-            self._open_channel(channel_id)
+        index = self._chunk_index.get(channel_id)
+        if index is None:
+            index = self._open_channel(channel_id)
         record = _MESSAGE_HEAD.pack(
             Opcode.MESSAGE, _MESSAGE_FIELDS + len(data), channel_id, sequence, log_time,
             publish_time) + data
         chunk = self._chunk
-        offset = len(chunk)
+        if not self._chunk_span.count:
+            self._chunk_deadline = log_time + self._chunk_duration
+        index.append((log_time, len(chunk)))
         chunk += record
-        self._counts[channel_id] += 1
-        self._chunk_index[channel_id].append((log_time, offset))
         self._chunk_span.add(log_time)
-        self._span.add(log_time)
-        if len(chunk) >= self._chunk_size:
+        if len(chunk) >= self._chunk_size or log_time >= self._chunk_deadline:
             self._close_chunk()
+            return True
+        return False
+
+    def flush(self) -> None:
+        """Write the open chunk now (nothing if it is empty).
+
+        Raises
+        ------
+        OSError
+            As :meth:`write_message`.
+        """
+        self._close_chunk()
 
     def write_metadata(self, name: str, metadata: dict[str, str]) -> None:
-        """Close the open chunk and write a Metadata record."""
+        """Write the open chunk, then a Metadata record.
+
+        Raises
+        ------
+        OSError
+            Nothing of the record is left in the file (the chunk may have been written).
+        """
         self._close_chunk()
         offset = self._offset
         self._put(_record_bytes(Metadata(name=name, metadata=metadata)))
@@ -144,10 +205,16 @@ class McapFileWriter:
             MetadataIndex(offset=offset, length=self._offset - offset, name=name))
 
     def close(self) -> None:
-        """Write the last chunk, the summary and the footer, and close the file."""
+        """Write the last chunk, the summary and the footer, and close the file.
+
+        Raises
+        ------
+        OSError
+            The file stays open, cut back to the last record group written whole: call
+            :meth:`drop_last_chunk` and try again, or :meth:`abandon`.
+        """
         self._close_chunk()
-        self._put(_record_bytes(DataEnd(data_section_crc=0)))
-        summary_start = self._offset
+        summary_start = self._offset + _DATA_END_SIZE
         builder = RecordBuilder()
         offsets = [
             _group(builder, summary_start, opcode, records)
@@ -160,65 +227,127 @@ class McapFileWriter:
         summary = builder.end()
         crc = zlib.crc32(_FOOTER_HEAD.pack(Opcode.FOOTER, 20, summary_start, offset_start),
                          zlib.crc32(summary))
-        self._put(summary)
-        self._put(_record_bytes(Footer(
-            summary_start=summary_start, summary_offset_start=offset_start, summary_crc=crc)))
-        self._put(MAGIC)
+        self._put(b''.join((
+            _record_bytes(DataEnd(data_section_crc=0)), summary,
+            _record_bytes(Footer(summary_start=summary_start,
+                                 summary_offset_start=offset_start, summary_crc=crc)),
+            MAGIC)))
         self._stream.close()
 
-    def _open_channel(self, channel_id: int) -> None:
+    def drop_last_chunk(self) -> bool:
+        """Cut the newest chunk (and any record after it) off the file.
+
+        For a full disk: after a failed :meth:`close`, makes room for the summary. The
+        statistics then count the remaining chunks.
+
+        Returns
+        -------
+        bool
+            False if there was no chunk to drop.
+        """
+        if not self._chunks:
+            return False
+        dropped = self._chunks.pop()
+        self._truncate(dropped.index.chunk_start_offset)
+        self._metadata_indexes = [m for m in self._metadata_indexes
+                                  if m.offset < dropped.index.chunk_start_offset]
+        for channel_id, count in dropped.counts.items():
+            self._counts[channel_id] -= count
+            if not self._counts[channel_id]:
+                del self._counts[channel_id]
+        self._written_schemas -= dropped.new_schemas
+        self._span = _Span()
+        for chunk in self._chunks:
+            self._span.merge(chunk.index, sum(chunk.counts.values()))
+        return True
+
+    def abandon(self) -> None:
+        """Close the file as it is: no summary, every chunk written whole (recoverable)."""
+        self._new_chunk()
+        self._stream.close()
+
+    def _open_channel(self, channel_id: int) -> list[tuple[int, int]]:
         channel = self._channels[channel_id - 1]
-        if channel.schema_id not in self._written_schemas:
-            self._written_schemas.add(channel.schema_id)
+        if (channel.schema_id not in self._written_schemas
+                and channel.schema_id not in self._chunk_schemas):
+            self._chunk_schemas.add(channel.schema_id)
             self._chunk += _record_bytes(self._schemas[channel.schema_id - 1])
-        self._chunk += _record_bytes(channel)
-        self._counts[channel_id] = 0
-        self._chunk_index[channel_id] = []
+        if channel_id not in self._counts:
+            self._chunk += _record_bytes(channel)
+        index = self._chunk_index[channel_id] = []
+        return index
+
+    def _new_chunk(self) -> None:
+        self._chunk = bytearray()
+        self._chunk_index: dict[int, list[tuple[int, int]]] = {}
+        self._chunk_schemas: set[int] = set()
+        self._chunk_span = _Span()
+        self._chunk_deadline = _NEVER
 
     def _close_chunk(self) -> None:
         if not self._chunk:
             return
         data = bytes(self._chunk)
-        start = self._offset
-        self._put(_record_bytes(Chunk(
-            compression='', data=data, message_start_time=self._chunk_span.start,
-            message_end_time=self._chunk_span.end, uncompressed_crc=0,
-            uncompressed_size=len(data))))
-        chunk_length = self._offset - start
-        index_start = self._offset
+        span, start = self._chunk_span, self._offset
+        chunk = _record_bytes(Chunk(
+            compression='', data=data, message_start_time=span.start,
+            message_end_time=span.end, uncompressed_crc=0, uncompressed_size=len(data)))
+        group = [chunk]
         index_offsets = {}
+        counts = {}
+        position = start + len(chunk)
         for channel_id, records in sorted(self._chunk_index.items()):
             if records:
-                index_offsets[channel_id] = self._offset
-                self._put(_record_bytes(MessageIndex(channel_id=channel_id, records=records)))
-        self._chunk_indexes.append(ChunkIndex(
-            message_start_time=self._chunk_span.start, message_end_time=self._chunk_span.end,
-            chunk_start_offset=start, chunk_length=chunk_length,
-            message_index_offsets=index_offsets, message_index_length=self._offset - index_start,
-            compression='', compressed_size=len(data), uncompressed_size=len(data)))
-        self._chunk = bytearray()
-        self._chunk_index = {channel_id: [] for channel_id in self._chunk_index}
-        self._chunk_span = _Span()
-        self._stream.flush()
+                index_offsets[channel_id] = position
+                counts[channel_id] = len(records)
+                group.append(_record_bytes(MessageIndex(channel_id=channel_id,
+                                                        records=records)))
+                position += len(group[-1])
+        index = ChunkIndex(
+            message_start_time=span.start, message_end_time=span.end,
+            chunk_start_offset=start, chunk_length=len(chunk),
+            message_index_offsets=index_offsets,
+            message_index_length=position - start - len(chunk),
+            compression='', compressed_size=len(data), uncompressed_size=len(data))
+        new_schemas = self._chunk_schemas - self._written_schemas
+        self._new_chunk()  # written or not, the open chunk is gone
+        self._put(b''.join(group))
+        self._chunks.append(_ChunkRecord(index, counts, new_schemas))
+        for channel_id, count in counts.items():
+            self._counts[channel_id] = self._counts.get(channel_id, 0) + count
+        self._written_schemas |= new_schemas
+        self._span.merge(index, sum(counts.values()))
 
     def _summary_groups(self) -> list[tuple[int, list[McapRecord]]]:
         statistics = Statistics(
             message_count=self._span.count, schema_count=len(self._written_schemas),
             channel_count=len(self._counts), attachment_count=0,
-            metadata_count=len(self._metadata_indexes), chunk_count=len(self._chunk_indexes),
+            metadata_count=len(self._metadata_indexes), chunk_count=len(self._chunks),
             message_start_time=self._span.start, message_end_time=self._span.end,
             channel_message_counts=dict(sorted(self._counts.items())))
         return [
             (Opcode.SCHEMA, [self._schemas[i - 1] for i in sorted(self._written_schemas)]),
             (Opcode.CHANNEL, [self._channels[i - 1] for i in sorted(self._counts)]),
             (Opcode.STATISTICS, [statistics]),
-            (Opcode.CHUNK_INDEX, list(self._chunk_indexes)),
+            (Opcode.CHUNK_INDEX, [chunk.index for chunk in self._chunks]),
             (Opcode.METADATA_INDEX, list(self._metadata_indexes)),
         ]
 
     def _put(self, data: bytes) -> None:
-        self._stream.write(data)
+        """Write a whole record group, or cut the file back to where it was and raise."""
+        view = memoryview(data)
+        try:
+            while view:
+                view = view[self._stream.write(view):]
+        except OSError:
+            self._truncate(self._offset)
+            raise
         self._offset += len(data)
+
+    def _truncate(self, offset: int) -> None:
+        self._stream.truncate(offset)
+        self._stream.seek(offset)
+        self._offset = offset
 
 
 def _record_bytes(record: McapRecord) -> bytes:
@@ -252,3 +381,21 @@ class _Span:
         elif time > self.end:
             self.end = time
         self.count += 1
+
+    def merge(self, index: ChunkIndex, count: int) -> None:
+        """Add the ``count`` messages of a written chunk."""
+        if not self.count:
+            self.start, self.end = index.message_start_time, index.message_end_time
+        else:
+            self.start = min(self.start, index.message_start_time)
+            self.end = max(self.end, index.message_end_time)
+        self.count += count
+
+
+@dataclasses.dataclass(frozen=True)
+class _ChunkRecord:
+    """A chunk written to the file: its index, messages per channel, schemas it added."""
+
+    index: ChunkIndex
+    counts: dict[int, int]
+    new_schemas: set[int]
