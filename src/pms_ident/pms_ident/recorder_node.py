@@ -16,12 +16,17 @@ As rosbag2's recorder: the subscription is reliable if every publisher offers re
 keep last ``QUEUE_DEPTH`` messages, 1 s at 1 kHz, so a short stall of the recorder loses
 nothing.
 
-Stopping
---------
-SIGINT: the messages already received are taken and written, then the bag is closed
-(``metadata.yaml`` with the final counts). SIGKILL: the bag core flushes every chunk, so
-the project's reader recovers every message up to the last completed chunk (at most
-``chunk_size`` bytes of messages are lost).
+Crash safety
+------------
+A chunk is written to the file once it holds ``chunk_size`` bytes or spans
+``chunk_duration`` of log time, and a steady timer writes the open chunk and rewrites
+``metadata.yaml`` (atomically, with the true counts) every ``chunk_duration`` of wall time
+as well, so a SIGKILL loses at most the last ``chunk_duration`` (0.25 s by default) of
+messages; ``bag-repair`` turns what is left into a complete bag. SIGINT: the messages
+already received are taken and written, then the bag is closed (``metadata.yaml`` with
+the final counts). A write error (full disk, file size limit, I/O error): recording stops,
+the bag is closed with what is on disk, one ERROR line says so, and the node exits with
+code 1.
 """
 
 from __future__ import annotations
@@ -53,6 +58,8 @@ DEFAULT_TOPICS = ('joint_states', 'voltage_command', SEGMENTS_TOPIC)
 QUEUE_DEPTH = 1000
 #: How often the graph is polled for publishers of topics not yet recorded [s].
 DISCOVERY_PERIOD = 0.1
+#: Default longest span of an open chunk, and period of the flush timer [s].
+CHUNK_DURATION = 0.25
 
 
 def default_output(now: datetime.datetime | None = None) -> str:
@@ -71,6 +78,9 @@ def recorder_params() -> tuple[Param, ...]:
               '(e.g. the experiment program and node parameters)', read_only=True),
         Param('chunk_size', DEFAULT_CHUNK_SIZE, 'MCAP chunk size [bytes]; a crash loses at '
               'most the open chunk', limits=(1, 2**31 - 1), read_only=True),
+        Param('chunk_duration', CHUNK_DURATION, 'longest log-time span of the open chunk, '
+              'and period of writing it and metadata.yaml [s]: a crash loses at most this',
+              limits=(0.001, 3600.0), read_only=True),
     )
 
 
@@ -202,21 +212,38 @@ class RecorderNode(Node):
             raise StartupError(f'parameter {error}') from None
         try:
             self._bag = BagWriter(values['output'], custom_data=custom_data,
-                                  chunk_size=values['chunk_size'])
+                                  chunk_size=values['chunk_size'],
+                                  chunk_duration=values['chunk_duration'])
         except BagError as error:
             raise StartupError(str(error)) from None
         self._pending = list(dict.fromkeys(topics))
         self._recorded: dict[str, Any] = {}
         self._counts: dict[str, int] = {}
         self._sim_time = self.get_parameter('use_sim_time').value
+        #: None while recording; 1 once a write failed (ends run_node's spin loop).
+        self.exit_code: int | None = None
         self.get_logger().info(
             f'recording into {self._bag.path} (log time: '
             f'{"sim time" if self._sim_time else "reception time"}): waiting for publishers '
             f'of {", ".join(self._pending)}')
         # a steady clock: discovery must go on under use_sim_time before any /clock arrives
-        self._discovery = self.create_timer(DISCOVERY_PERIOD, self._discover,
-                                            clock=Clock(clock_type=ClockType.STEADY_TIME))
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._discovery = self.create_timer(DISCOVERY_PERIOD, self._discover, clock=steady)
+        self._flusher = self.create_timer(values['chunk_duration'], self._flush, clock=steady)
         self._discover()
+
+    def _flush(self) -> None:
+        if self.exit_code is None:
+            try:
+                self._bag.flush()
+            except BagError as error:
+                self._stop_recording(error)
+
+    def _stop_recording(self, error: BagError) -> None:
+        """After a failed write (the bag closed itself): one ERROR line, then exit 1."""
+        if self.exit_code is None:
+            self.exit_code = 1
+            self.get_logger().error(f'recording stopped: {error}')
 
     def _discover(self) -> None:
         for topic in list(self._pending):
@@ -256,9 +283,15 @@ class RecorderNode(Node):
         bag, clock, counts, sim_time = self._bag, self.get_clock(), self._counts, self._sim_time
 
         def write(data: bytes, info: dict) -> None:
+            if self.exit_code is not None:
+                return
             received = 0 if sim_time else info['received_timestamp']
-            bag.write(topic, data, log_time_ns=received or clock.now().nanoseconds,
-                      publish_time_ns=info['source_timestamp'])
+            try:
+                bag.write(topic, data, log_time_ns=received or clock.now().nanoseconds,
+                          publish_time_ns=info['source_timestamp'])
+            except BagError as error:
+                self._stop_recording(error)
+                return
             counts[topic] += 1
         return write
 
@@ -273,11 +306,17 @@ class RecorderNode(Node):
 
     def on_exit(self) -> None:
         """Write the messages still queued, close the bag and log what it holds."""
+        if self.exit_code is not None:
+            return  # the bag closed itself after the write error, which was logged
         try:
             self._drain()
         except Exception as error:  # the middleware may be gone already: close anyway
             self.get_logger().warning(f'messages still queued were not written: {error}')
-        self._bag.close()
+        try:
+            self._bag.close()
+        except BagError as error:
+            self._stop_recording(error)
+            return
         counts = ', '.join(f'{topic} {count}' for topic, count in self._counts.items())
         self.get_logger().info(
             f'bag {self._bag.path} closed: {sum(self._counts.values())} messages'
