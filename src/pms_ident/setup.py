@@ -27,6 +27,7 @@ setup(
             'player = pms_ident.player_node:main',
             'identifier = pms_ident.identifier_node:main',
             'bag-info = pms_ident.bag_info:main',
+            'bag-repair = pms_ident.bag_repair:main',
             'identify = pms_ident.identify_cli:main',
             'lab = pms_ident.lab:main',
         ],
