@@ -385,12 +385,16 @@ def read_metadata_file(path: Path) -> BagMetadata:
     Raises
     ------
     BagError
-        The file is not YAML or lacks a field; the message names the file.
+        The file cannot be read, is not UTF-8 text, is not YAML, or lacks a field; the
+        message names the file.
     """
     try:
-        text = path.read_text()
+        text = path.read_bytes().decode()
     except OSError as exc:
         raise BagError(f'{path}: cannot read metadata: {exc.strerror}') from None
+    except UnicodeDecodeError as exc:
+        raise BagError(f'{path}: not UTF-8 text (byte {exc.start} is '
+                       f'{exc.object[exc.start:exc.start + 1]!r}); not rosbag2 metadata') from None
     return parse_metadata(text, root=_ROOT, source=str(path))
 
 
@@ -420,7 +424,7 @@ def parse_metadata(text: str, *, root: str | None = None, source: str) -> BagMet
         info = yaml.safe_load(text)
         if root is not None:
             info = info[root]
-        return BagMetadata(
+        metadata = BagMetadata(
             relative_file_paths=tuple(Path(p).name for p in info['relative_file_paths']),
             files=tuple(_file_info(entry) for entry in info.get('files', ())),
             topics=tuple(_topic_info(entry) for entry in info['topics_with_message_count']),
@@ -434,10 +438,28 @@ def parse_metadata(text: str, *, root: str | None = None, source: str) -> BagMet
             ros_distro=info.get('ros_distro') or '',
             version=info['version'],
         )
+        bad = [name for name, value in _integers(metadata) if not isinstance(value, int)]
+        if bad:
+            raise BagError(f'{source}: not rosbag2 metadata ({", ".join(bad)} not an integer)')
+        return metadata
     except yaml.YAMLError as exc:
         raise BagError(f'{source}: metadata is not YAML: {_one_line(exc)}') from None
     except (KeyError, TypeError, AttributeError) as exc:
         raise BagError(f'{source}: not rosbag2 metadata (missing or bad {exc})') from None
+
+
+def _integers(metadata: BagMetadata) -> Iterator[tuple[str, Any]]:
+    """The integer fields of the metadata, named as in the YAML."""
+    yield 'version', metadata.version
+    yield 'starting_time', metadata.starting_time_ns
+    yield 'duration', metadata.duration_ns
+    yield 'message_count', metadata.message_count
+    for file in metadata.files:
+        yield f'files {file.path} starting_time', file.starting_time_ns
+        yield f'files {file.path} duration', file.duration_ns
+        yield f'files {file.path} message_count', file.message_count
+    for topic in metadata.topics:
+        yield f'{topic.name} message_count', topic.message_count
 
 
 def _topic_info(entry: Mapping[str, Any]) -> TopicInfo:
