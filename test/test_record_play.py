@@ -349,15 +349,25 @@ def _truncated_header(tmp):
     return tmp / 'cut.mcap'
 
 
+def _non_utf8_metadata(tmp):
+    """The reference bag with a byte in its metadata.yaml that is not UTF-8."""
+    (tmp / 'latin1').mkdir()
+    (tmp / 'latin1' / 'rec_js_0.mcap').write_bytes((REC_JS / 'rec_js_0.mcap').read_bytes())
+    (tmp / 'latin1' / 'metadata.yaml').write_bytes(
+        (REC_JS / 'metadata.yaml').read_bytes().replace(b'jazzy', b'jazz\xff'))
+    return tmp / 'latin1'
+
+
 def _no_messages(tmp):
     write_joint_state_bag(tmp / 'silent', synthetic_joint_states(samples=0))
     return tmp / 'silent'
 
 
 @pytest.mark.parametrize('make_path', [
-    _missing, _empty_directory, _empty_mcap, _text_file, _truncated_header, _no_messages,
+    _missing, _empty_directory, _empty_mcap, _text_file, _truncated_header, _non_utf8_metadata,
+    _no_messages,
 ], ids=['missing', 'empty-directory', 'empty-mcap', 'text-file', 'truncated-header',
-        'no-messages'])
+        'non-utf8-metadata', 'no-messages'])
 def test_player_refuses_a_bad_bag_with_one_line_and_exit_code_1(
         launch, ros_node, tmp_path, make_path):
     path = make_path(tmp_path)

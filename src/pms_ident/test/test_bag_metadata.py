@@ -1,6 +1,7 @@
 """metadata.yaml, QoS and message definitions against Jazzy's reference bags."""
 
 import io
+import subprocess
 from pathlib import Path
 
 import pytest
@@ -155,3 +156,47 @@ def test_unknown_type_raises_with_the_searched_prefixes(tmp_path):
 
 def test_infinite_duration_is_int64_max():
     assert INFINITE_NS == 9223372036_854775807
+
+
+def _reference_copy(tmp, name, metadata):
+    bag = tmp / name
+    bag.mkdir()
+    (bag / 'rec_js_0.mcap').write_bytes((REC_JS / 'rec_js_0.mcap').read_bytes())
+    (bag / 'metadata.yaml').write_bytes(metadata)
+    return bag
+
+
+_TEXT = (REC_JS / 'metadata.yaml').read_bytes()
+UNREADABLE_METADATA = {
+    'non-utf8': (_TEXT.replace(b'jazzy', b'jazz\xff'), 'not UTF-8 text'),
+    'latin1-bom': (b'\xff\xfe' + _TEXT, 'not UTF-8 text'),
+    'malformed-yaml': (_TEXT[:200] + b'\n  - [unclosed', 'not YAML'),
+    'missing-field': (_TEXT.replace(b'  storage_identifier: mcap\n', b''),
+                      "missing or bad 'storage_identifier'"),
+    'not-an-integer': (_TEXT.replace(b'  message_count: 99', b'  message_count: lots'),
+                       'message_count not an integer'),
+    'a-list': (b'- 1\n- 2\n', 'not rosbag2 metadata'),
+}
+
+
+@pytest.mark.parametrize('case', list(UNREADABLE_METADATA), ids=list(UNREADABLE_METADATA))
+def test_unreadable_metadata_is_one_bag_error_naming_the_file(tmp_path, case):
+    text, words = UNREADABLE_METADATA[case]
+    bag = _reference_copy(tmp_path, case, text)
+    with pytest.raises(BagError) as error:
+        read_metadata_file(bag / 'metadata.yaml')
+    assert str(error.value).startswith(f'{bag / "metadata.yaml"}: ')
+    assert words in str(error.value) and '\n' not in str(error.value)
+
+
+@pytest.mark.parametrize('executable', ['bag-info', 'identify'])
+@pytest.mark.parametrize('case', list(UNREADABLE_METADATA), ids=list(UNREADABLE_METADATA))
+def test_the_command_line_tools_print_one_line_and_exit_1(tmp_path, executable, case):
+    from pms_driver.processes import executable_path
+
+    bag = _reference_copy(tmp_path, case, UNREADABLE_METADATA[case][0])
+    done = subprocess.run([str(executable_path('pms_ident', executable)), str(bag)],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 1
+    assert done.stderr.count('\n') == 1, done.stderr
+    assert done.stderr.startswith(f'{executable}: error: {bag / "metadata.yaml"}: ')

@@ -1,6 +1,8 @@
 """BagWriter output against Jazzy's reference bag and three independent readers."""
 
 import struct
+import subprocess
+import sys
 import time
 import zlib
 from pathlib import Path
@@ -17,11 +19,11 @@ from rosbags.typesys import Stores, get_typestore
 
 from pms_ident.bag.joint_states import JOINT_STATE_TYPE
 from pms_ident.bag.mcap_file import DEFAULT_CHUNK_SIZE
-from pms_ident.bag.metadata import make_qos_profile
+from pms_ident.bag.metadata import INFINITE_NS, make_qos_profile
 from pms_ident.bag.reader import BagReader
 from pms_ident.bag.synthetic import joint_state_cdr, synthetic_joint_states, write_joint_state_bag
 from pms_ident.bag.writer import LIBRARY, BagWriter
-from pms_ident.errors import BagError
+from pms_ident.errors import BagError, BagRecoveryWarning
 
 REFERENCE = Path(__file__).resolve().parents[4] / 'shared' / 'data' / 'rosbag2-jazzy-reference'
 REC_JS = REFERENCE / 'rec_js'
@@ -261,3 +263,99 @@ def test_writer_keeps_up_with_1_khz_with_a_large_margin(tmp_path):
             writer.write('/joint_states', payload, log_time_ns=k, publish_time_ns=k)
         elapsed = time.perf_counter() - start
     assert count / elapsed > required_rate
+
+
+# A 1 kHz recording and the recorder's chunk duration [ns].
+PERIOD_NS = 1_000_000
+CHUNK_DURATION_NS = 250_000_000
+
+
+def _crash_copy(source, target):
+    """What a SIGKILL at this instant would leave: the bag directory as it is on disk."""
+    target.mkdir()
+    for name in ('metadata.yaml', f'{source.name}_0.mcap'):
+        (target / name).write_bytes((source / name).read_bytes())
+    return target
+
+
+@pytest.mark.parametrize('written', [1, 249, 250, 251, 999, 1700])
+def test_a_crash_loses_at_most_a_chunk_duration_and_metadata_counts_what_is_on_disk(
+        tmp_path, written):
+    path = tmp_path / 'live'
+    payload = joint_state_cdr(stamp_ns=0, position=0.0, velocity=0.0, effort=0.0)
+    writer = BagWriter(path, chunk_duration=CHUNK_DURATION_NS * 1e-9)
+    writer.add_topic('/joint_states', JOINT_STATE_TYPE, offered_qos_profiles=[make_qos_profile()])
+    start = 1_700_000_000_000_000_000
+    for k in range(written):
+        writer.write('/joint_states', payload, log_time_ns=start + k * PERIOD_NS,
+                     publish_time_ns=start + k * PERIOD_NS)
+    crashed = _crash_copy(path, tmp_path / 'crashed')
+    writer.close()
+    with pytest.warns(BagRecoveryWarning):
+        with BagReader(crashed) as reader:
+            kept = [m.log_time_ns for m in reader.messages()]
+    last_written = start + (written - 1) * PERIOD_NS
+    lost_ns = last_written - (kept[-1] if kept else start - PERIOD_NS)
+    assert lost_ns <= CHUNK_DURATION_NS  # at most 250 samples of 1 ms
+    info = yaml.safe_load((crashed / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    assert info['message_count'] == len(kept) == writer.message_count - (written - len(kept))
+    if kept:
+        assert info['starting_time']['nanoseconds_since_epoch'] == kept[0]
+        assert info['duration']['nanoseconds'] == kept[-1] - kept[0]
+    else:
+        assert info['starting_time']['nanoseconds_since_epoch'] == INFINITE_NS
+
+
+WRITE_UNTIL_REFUSED = """
+import resource, sys
+from pms_ident.bag.metadata import INFINITE_NS, make_qos_profile
+from pms_ident.bag.writer import BagWriter
+from pms_ident.errors import BagError, BagRecoveryWarning
+
+limit = int(sys.argv[2])
+resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))  # Python ignores SIGXFSZ
+bag = BagWriter(sys.argv[1], chunk_size=int(sys.argv[3]))
+bag.add_topic('/x', 'std_msgs/msg/Float64', offered_qos_profiles=[make_qos_profile()])
+try:
+    for k in range(10**6):
+        bag.write('/x', k.to_bytes(8, 'little') + bytes(4), log_time_ns=k, publish_time_ns=k)
+except BagError as error:
+    print(error)
+"""
+
+
+def _chunk_ends(mcap):
+    with open(mcap, 'rb') as stream:
+        chunks = make_reader(stream).get_summary().chunk_indexes
+    return [c.chunk_start_offset + c.chunk_length + c.message_index_length for c in chunks]
+
+
+@pytest.mark.parametrize('room', [5000, 10], ids=['summary-fits', 'last-chunk-dropped'])
+def test_a_refused_write_closes_what_is_on_disk_into_a_complete_bag(tmp_path, room):
+    chunk_size = 4096
+    with BagWriter(tmp_path / 'free', chunk_size=chunk_size) as free:  # the same, no limit
+        free.add_topic('/x', 'std_msgs/msg/Float64', offered_qos_profiles=[make_qos_profile()])
+        for k in range(2000):
+            free.write('/x', k.to_bytes(8, 'little') + bytes(4), log_time_ns=k, publish_time_ns=k)
+    ends = _chunk_ends(tmp_path / 'free' / 'free_0.mcap')
+    limit = ends[9] + room  # the 11th chunk is refused: EFBIG
+    done = subprocess.run(
+        [sys.executable, '-c', WRITE_UNTIL_REFUSED, str(tmp_path / 'full'), str(limit),
+         str(chunk_size)], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0 and done.stderr == '', done.stderr
+    with BagReader(tmp_path / 'full') as reader:  # complete: no recovery warning
+        assert reader.info.complete
+        values = [int.from_bytes(m.data[:8], 'little') for m in reader.messages()]
+    # with room for the summary every whole chunk stays, else the newest goes
+    chunks = 10 if room > 1000 else 9
+    assert (tmp_path / 'full' / 'full_0.mcap').stat().st_size <= limit
+    with open(tmp_path / 'full' / 'full_0.mcap', 'rb') as stream:
+        summary = make_reader(stream).get_summary()
+    assert len(summary.chunk_indexes) == chunks
+    assert values == list(range(len(values)))
+    assert f'File too large): the bag is closed as a complete bag with {len(values)} of' \
+        in done.stdout
+    info = yaml.safe_load((tmp_path / 'full' / 'metadata.yaml').read_text())
+    assert info['rosbag2_bagfile_information']['message_count'] == len(values)
+    with AnyReader([tmp_path / 'full'], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as r:
+        assert sum(1 for _ in r.messages()) == len(values)
