@@ -24,7 +24,7 @@ from test_record_play import (  # noqa: F401 (commander is a fixture)
     PROBE_QOS, RawTopic, commander, driver_params, read_bag, stop, wait_for_exit,
     wait_until_subscribed)
 
-#: The recorder's default chunk duration: the most a crash may lose [s].
+#: The most a crash may lose [s] (the recorder's default chunk duration is 0.2 s).
 CHUNK_DURATION = 0.25
 #: Driver sample rate [Hz] and period [ns].
 RATE = 1000.0

@@ -21,8 +21,8 @@ Crash safety
 A chunk is written to the file once it holds ``chunk_size`` bytes or spans
 ``chunk_duration`` of log time, and a steady timer writes the open chunk and rewrites
 ``metadata.yaml`` (atomically, with the true counts) every ``chunk_duration`` of wall time
-as well, so a SIGKILL loses at most the last ``chunk_duration`` (0.25 s by default) of
-messages; ``bag-repair`` turns what is left into a complete bag. SIGINT: the messages
+as well, so a SIGKILL loses at most the last ``chunk_duration`` (0.2 s by default) of
+messages written, plus those still in flight to the recorder; ``bag-repair`` turns what is left into a complete bag. SIGINT: the messages
 already received are taken and written, then the bag is closed (``metadata.yaml`` with
 the final counts). A write error (full disk, file size limit, I/O error): recording stops,
 the bag is closed with what is on disk, one ERROR line says so, and the node exits with
@@ -58,8 +58,9 @@ DEFAULT_TOPICS = ('joint_states', 'voltage_command', SEGMENTS_TOPIC)
 QUEUE_DEPTH = 1000
 #: How often the graph is polled for publishers of topics not yet recorded [s].
 DISCOVERY_PERIOD = 0.1
-#: Default longest span of an open chunk, and period of the flush timer [s].
-CHUNK_DURATION = 0.25
+#: Default longest span of an open chunk, and period of the flush timer [s]: 50 ms below
+#: the 0.25 s a crash may lose, for the messages still in flight to the recorder.
+CHUNK_DURATION = 0.2
 
 
 def default_output(now: datetime.datetime | None = None) -> str:
