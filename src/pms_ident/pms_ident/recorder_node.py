@@ -22,9 +22,9 @@ A chunk is written to the file once it holds ``chunk_size`` bytes or spans
 ``chunk_duration`` of log time, and a steady timer writes the open chunk and rewrites
 ``metadata.yaml`` (atomically, with the true counts) every ``chunk_duration`` of wall time
 as well, so a SIGKILL loses at most the last ``chunk_duration`` (0.2 s by default) of
-messages written, plus those still in flight to the recorder; ``bag-repair`` turns what is left into a complete bag. SIGINT: the messages
-already received are taken and written, then the bag is closed (``metadata.yaml`` with
-the final counts). A write error (full disk, file size limit, I/O error): recording stops,
+messages written, plus those still in flight to the recorder; ``bag-repair`` turns what
+is left into a complete bag. SIGINT: the messages already received are taken and
+written, then the bag is closed (``metadata.yaml`` with the final counts). A write error (full disk, file size limit, I/O error): recording stops,
 the bag is closed with what is on disk, one ERROR line says so, and the node exits with
 code 1.
 """
