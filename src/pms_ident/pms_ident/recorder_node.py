@@ -24,9 +24,9 @@ A chunk is written to the file once it holds ``chunk_size`` bytes or spans
 as well, so a SIGKILL loses at most the last ``chunk_duration`` (0.2 s by default) of
 messages written, plus those still in flight to the recorder; ``bag-repair`` turns what
 is left into a complete bag. SIGINT: the messages already received are taken and
-written, then the bag is closed (``metadata.yaml`` with the final counts). A write error (full disk, file size limit, I/O error): recording stops,
-the bag is closed with what is on disk, one ERROR line says so, and the node exits with
-code 1.
+written, then the bag is closed (``metadata.yaml`` with the final counts). A write
+error (full disk, file size limit, I/O error): recording stops, the bag is closed with
+what is on disk, one ERROR line says so, and the node exits with code 1.
 """
 
 from __future__ import annotations
