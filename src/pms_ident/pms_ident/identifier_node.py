@@ -165,7 +165,7 @@ class IdentifierNode(Node):
     def _publish_model(self, result: pipeline.PipelineResult) -> None:
         array = DiagnosticArray()
         array.header.stamp = self.get_clock().now().to_msg()
-        for method, message, values in result.report():
+        for method, message, values in result.summary_rows():
             array.status.append(DiagnosticStatus(
                 level=DiagnosticStatus.OK if values else DiagnosticStatus.WARN,
                 name=f'{self.get_name()}: {method}', message=message, hardware_id='pms',

@@ -3,23 +3,31 @@
 The one routine behind both ``pms_ident identifier`` (fed live or by the player) and the
 ``identify`` command line tool (fed from bags), so both give the same numbers:
 
-1. each :class:`Recording` (stamps [ns], u [V], y [rad/s], its segment marks) is cut into
-   segments: from its marks, else detected from u
-   (:func:`pms_ident.identification.find_segments`). Several recordings are put one after
-   the other on one time line, each shifted to start a sample interval after the previous
-   one ends (segments are found in each recording on its own first, so none spans two;
-   record each starting and ending at rest, as the experiment node does);
+1. each :class:`Recording` (stamps [ns], u [V], y [rad/s], its segment marks) is checked
+   and cut into segments: from its marks, else detected from u
+   (:func:`pms_ident.identification.find_segments`; a recording in which none is found,
+   such as a PRBS or chirp without marks, has none, and only the whole-record method
+   runs on it). Several recordings are put one after the other on one time line, each
+   shifted to start a sample interval after the previous one ends (segments are found in
+   each recording on its own first, so none spans two; record each starting and ending at
+   rest, as the experiment node does: the whole-record fit simulates across the joins);
 2. the held-out experiment is the first step of ``validation_amplitude`` [V] (signed,
    within 10 mV); every step of that amplitude is left out of identification;
-3. three first-order models: ``step`` (the handout's log-slope method), ``step_nonlinear``
-   (least squares with dead time) and ``frequency`` (Bode fit with dead time); a method
-   that cannot run (no step, fewer than two sines) is reported, not fatal;
+3. four first-order models: ``step`` (the handout's log-slope method), ``step_nonlinear``
+   (least squares with dead time), ``frequency`` (Bode fit with dead time) and
+   ``output_error`` (the whole record, :func:`pms_ident.identification.fit_output_error`,
+   fitted without the held-out step's window, or without the last quarter of the record
+   when there is no held-out step); a method that cannot run (no step, fewer than two
+   sines) is reported, not fatal;
 4. each model is simulated on the held-out step (from the middle of the segment before it
-   to its end) and compared with the measurement (NRMSE fit [%]);
+   to its end) and on the whole record, and compared with the measurement (NRMSE fit
+   [%]); the recommended model is the one with the best fit on the held-out step, or,
+   without one, on the whole record (the summary says which and why);
 5. :func:`write_outputs` writes ``model_<method>.yaml`` (:func:`pms_sim.first_order.save_model`,
-   with the validation in ``fit.validation``), ``summary.txt`` and the figures: per step
-   y(t) with the fits and the log plot, the Bode plot, and per model the prediction of the
-   held-out step.
+   with the validation in ``fit.validation`` and the whole-record fit in
+   ``fit.record_validation``), ``summary.txt`` and the figures: per step y(t) with the
+   fits and the log plot, the Bode plot, per model the prediction of the held-out step,
+   and the whole-record fit's prediction of the whole record.
 
 Sample times are ``stamp_ns * 1e-9`` [s] here and nowhere else, so a node that buffers
 integer stamps and a bag reader give bit-identical inputs.
@@ -35,20 +43,23 @@ from typing import Any, Sequence
 import numpy as np
 
 from pms_ident.identification import (
-    FrequencyResult, IdentificationError, StepIdentification, ValidationResult, find_segments,
-    identify_frequency, identify_steps, validate_model)
+    FrequencyResult, IdentificationError, OutputErrorFit, StepIdentification, ValidationResult,
+    check_recording, find_segments, fit_output_error, identify_frequency, identify_steps,
+    validate_model)
 from pms_ident.segments import Segment, SegmentMark, segments_from_marks
 from pms_sim.first_order import FirstOrderModel, save_model
 
-__all__ = ['METHODS', 'VALIDATION_TOLERANCE', 'Recording', 'SampleBuffer', 'MethodResult',
-           'PipelineResult', 'identify', 'write_outputs']
+__all__ = ['METHODS', 'VALIDATION_TOLERANCE', 'HOLDOUT_FRACTION', 'Recording', 'SampleBuffer',
+           'MethodResult', 'PipelineResult', 'identify', 'write_outputs']
 
 #: Identification methods, in the order they are reported.
-METHODS = ('step', 'step_nonlinear', 'frequency')
+METHODS = ('step', 'step_nonlinear', 'frequency', 'output_error')
 #: A step is the held-out one when its amplitude is within this of the validation amplitude [V].
 VALIDATION_TOLERANCE = 0.01
+#: Without a held-out step the whole-record fit holds out this last part of the record.
+HOLDOUT_FRACTION = 0.25
 _SHORT_DEFINITION = {'step': 'log-slope', 'step_nonlinear': 'least squares + delay',
-                     'frequency': 'Bode fit + delay'}
+                     'frequency': 'Bode fit + delay', 'output_error': 'whole-record fit'}
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -151,12 +162,15 @@ class MethodResult:
         Why the method gave no model ('' when it did).
     validation : ValidationResult or None
         The model simulated on the held-out step.
+    record : ValidationResult or None
+        The model simulated on the whole record.
     """
 
     method: str
     model: FirstOrderModel | None
     error: str = ''
     validation: ValidationResult | None = None
+    record: ValidationResult | None = None
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -177,10 +191,16 @@ class PipelineResult:
         The step method's result.
     frequency : FrequencyResult or None
         The frequency method's result.
+    output_error : OutputErrorFit or None
+        The whole-record method's result.
     methods : tuple of MethodResult
         One per :data:`METHODS`.
     experiment : str
         What was identified (kept in the model files).
+    recommended : str
+        The method whose model is recommended ('' when none has a fit).
+    recommendation : str
+        Why: which fit it won and by how much.
     """
 
     t: np.ndarray
@@ -191,8 +211,11 @@ class PipelineResult:
     validation_error: str
     steps: StepIdentification | None
     frequency: FrequencyResult | None
+    output_error: OutputErrorFit | None
     methods: tuple[MethodResult, ...]
     experiment: str
+    recommended: str = ''
+    recommendation: str = ''
 
     @property
     def models(self) -> dict[str, FirstOrderModel]:
@@ -226,13 +249,16 @@ class PipelineResult:
             parts.append(f'validated on {_label(self.held_out)}')
         else:
             parts.append(f'not validated ({self.validation_error})')
+        if self.recommended:
+            parts.append(f'recommended: {self.recommended} ({self.recommendation})')
         return '; '.join(parts)
 
-    def report(self) -> list[tuple[str, str, dict[str, Any]]]:
+    def summary_rows(self) -> list[tuple[str, str, dict[str, Any]]]:
         """Return per method (name, one-line message, values) for a status message.
 
         Values: k [rad/s per V], k_rpm_per_volt, tau [s], delay [s], their standard errors,
-        fit_percent (NRMSE on the held-out step) [%], tau_definition, experiment, samples.
+        fit_percent (NRMSE on the held-out step) [%], record_fit_percent (NRMSE on the
+        whole record) [%], recommended (bool), tau_definition, experiment, samples.
         """
         rows = []
         for result in self.methods:
@@ -244,8 +270,12 @@ class PipelineResult:
                 'k': model.k, 'k_rpm_per_volt': model.k_rpm_per_volt, 'tau': model.tau,
                 'delay': model.delay, 'k_stderr': model.fit.get('k_stderr', math.nan),
                 'tau_stderr': model.fit.get('tau_stderr', math.nan),
+                'delay_stderr': model.fit.get('delay_stderr', math.nan),
                 'fit_percent': (result.validation.fit_percent if result.validation
                                 else math.nan),
+                'record_fit_percent': (result.record.fit_percent if result.record
+                                       else math.nan),
+                'recommended': result.method == self.recommended,
                 'tau_definition': model.tau_definition, 'experiment': model.experiment,
                 'samples': int(self.t.size)}
             message = (f'k {model.k:.5g} rad/s/V ({model.k_rpm_per_volt:.5g} rpm/V), '
@@ -255,7 +285,7 @@ class PipelineResult:
 
 
 def identify(recordings: Sequence[Recording], *, validation_amplitude: float = 2.5,
-             experiment: str = '') -> PipelineResult:
+             experiment: str = '', input_before: float | None = None) -> PipelineResult:
     """Identify first-order models from recordings and validate them on a held-out step.
 
     Parameters
@@ -267,6 +297,10 @@ def identify(recordings: Sequence[Recording], *, validation_amplitude: float = 2
         nothing.
     experiment : str
         Description kept in the models ('' : the recordings' names).
+    input_before : float, optional
+        Input held before the first recording's first sample [V], for a recording that
+        starts at the instant the input changed (see
+        :func:`pms_ident.identification.fit_output_error`); used by the whole-record fit.
 
     Returns
     -------
@@ -277,60 +311,80 @@ def identify(recordings: Sequence[Recording], *, validation_amplitude: float = 2
     ------
     IdentificationError
         A recording is invalid (too short, NaN, times not increasing), holds no
-        excitation (constant input, no step or sine), or no method could identify it.
+        excitation (constant input), or no method could identify it.
     SegmentFormatError
         The segment marks contradict each other.
     """
     if not recordings:
         raise IdentificationError('no recording to identify')
-    t, u, y, segments = _join(recordings)
+    t, u, y, segments, detection_error = _join(recordings)
     experiment = experiment or ', '.join(r.name for r in recordings if r.name)
     held_out = None
     if validation_amplitude:
         held_out = next((s for s in segments if _is_held_out(s, validation_amplitude)), None)
     identify_on = [s for s in segments if not _is_held_out(s, validation_amplitude)]
-    steps, step_error = None, ''
+    steps, step_error = None, detection_error
     try:
-        steps = identify_steps(t=t, u=u, y=y, segments=identify_on)
+        if not detection_error:
+            steps = identify_steps(t=t, u=u, y=y, segments=identify_on)
     except IdentificationError as error:
         step_error = str(error)
         if held_out is not None and not any(s.kind == 'step' for s in identify_on):
             step_error += (f' (the {validation_amplitude:g} V steps are held out for '
                            'validation; set the validation amplitude to 0 to use them)')
-    frequency, frequency_error = None, ''
+    frequency, frequency_error = None, detection_error
     try:
-        frequency = identify_frequency(t=t, u=u, y=y, segments=identify_on, fit_delay=True)
+        if not detection_error:
+            frequency = identify_frequency(t=t, u=u, y=y, segments=identify_on,
+                                           fit_delay=True)
     except IdentificationError as error:
         frequency_error = str(error)
-    if steps is None and frequency is None:
-        raise IdentificationError(f'not identified: step method: {step_error}; frequency '
-                                  f'method: {frequency_error}')
+    whole, whole_error = None, ''
+    holdout = (_window(held_out, segments) if held_out is not None
+               else (float(t[int((1.0 - HOLDOUT_FRACTION) * (t.size - 1))]), float(t[-1])))
+    try:
+        whole = fit_output_error(t=t, u=u, y=y, holdout=holdout, input_before=input_before)
+    except IdentificationError as error:
+        whole_error = str(error)
+    if steps is None and frequency is None and whole is None:
+        raise IdentificationError(f'not identified: whole-record fit: {whole_error}; step '
+                                  f'method: {step_error}; frequency method: {frequency_error}')
     models = {
         'step': steps.model(experiment=experiment) if steps else None,
         'step_nonlinear': steps.model(nonlinear=True, experiment=experiment) if steps else None,
-        'frequency': frequency.model(experiment=experiment) if frequency else None}
-    errors = {'step': step_error, 'step_nonlinear': step_error, 'frequency': frequency_error}
+        'frequency': frequency.model(experiment=experiment) if frequency else None,
+        'output_error': whole.model(experiment=experiment) if whole else None}
+    errors = {'step': step_error, 'step_nonlinear': step_error, 'frequency': frequency_error,
+              'output_error': whole_error}
     validation_error = ''
     if held_out is None:
         validation_error = (f'no step of {validation_amplitude:g} V to hold out'
                             if validation_amplitude else 'validation amplitude is 0')
     methods = []
     for method in METHODS:
-        model, validation = models[method], None
+        model, validation, record = models[method], None, None
         if model is not None and held_out is not None:
             try:
-                validation = _validate(model, t, u, y, held_out, segments)
+                validation = validate_model(model=model, t=t, u=u, y=y, start=holdout[0],
+                                            end=holdout[1], experiment=_label(held_out))
             except IdentificationError as error:
                 validation_error = str(error)
             else:
                 model = dataclasses.replace(model, fit={**model.fit, 'validation': {
                     'experiment': validation.experiment,
                     'fit_percent': validation.fit_percent, 'rmse': validation.rmse}})
+        if model is not None:
+            record = validate_model(model=model, t=t, u=u, y=y, experiment='whole record')
+            model = dataclasses.replace(model, fit={**model.fit, 'record_validation': {
+                'fit_percent': record.fit_percent, 'rmse': record.rmse}})
         methods.append(MethodResult(method=method, model=model, error=errors[method],
-                                    validation=validation))
+                                    validation=validation, record=record))
+    recommended, recommendation = _recommend(methods, held_out)
     return PipelineResult(t=t, u=u, y=y, segments=segments, held_out=held_out,
                           validation_error=validation_error, steps=steps,
-                          frequency=frequency, methods=tuple(methods), experiment=experiment)
+                          frequency=frequency, output_error=whole, methods=tuple(methods),
+                          experiment=experiment, recommended=recommended,
+                          recommendation=recommendation)
 
 
 def write_outputs(result: PipelineResult, output: str | Path, *,
@@ -389,18 +443,28 @@ def _write_figures(result: PipelineResult, directory: Path) -> list[Path]:
         if method.validation is not None:
             written.append(figures.plot_validation(
                 method.validation, directory / f'validation_{method.method}.png'))
+    whole = next(method for method in result.methods if method.method == 'output_error')
+    if whole.record is not None:
+        written.append(figures.plot_validation(whole.record,
+                                               directory / 'record_output_error.png'))
     return written
 
 
 def _join(recordings: Sequence[Recording]
-          ) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[Segment, ...]]:
-    """Put the recordings on one time line; return t, u, y and their segments."""
-    times, inputs, outputs, segments = [], [], [], []
+          ) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[Segment, ...], str]:
+    """Put the recordings on one time line; return t, u, y, their segments and why none."""
+    times, inputs, outputs, segments, errors = [], [], [], [], []
     shift = 0.0
     for number, recording in enumerate(recordings):
-        t = recording.t
+        t, _, _ = check_recording(t=recording.t, u=recording.u, y=recording.y)
         marked = segments_from_marks(recording.marks) if recording.marks else None
-        found = find_segments(t=t, u=recording.u, segments=marked)
+        try:
+            found = find_segments(t=t, u=recording.u, segments=marked)
+        except IdentificationError as error:
+            if marked is not None:
+                raise
+            found = []
+            errors.append(f'{recording.name or f"recording {number}"}: {error}')
         if number:
             shift = float(times[-1][-1] + np.median(np.diff(times[-1])) - t[0])
             t = t + shift
@@ -412,8 +476,9 @@ def _join(recordings: Sequence[Recording]
         segments += found
     if len(recordings) > 1:
         segments = [dataclasses.replace(s, index=index) for index, s in enumerate(segments)]
+    error = '' if segments else '; '.join(errors)
     return (np.concatenate(times), np.concatenate(inputs), np.concatenate(outputs),
-            tuple(segments))
+            tuple(segments), error)
 
 
 def _is_held_out(segment: Segment, amplitude: float) -> bool:
@@ -421,13 +486,28 @@ def _is_held_out(segment: Segment, amplitude: float) -> bool:
             and abs(segment.amplitude - amplitude) <= VALIDATION_TOLERANCE)
 
 
-def _validate(model: FirstOrderModel, t: np.ndarray, u: np.ndarray, y: np.ndarray,
-              held_out: Segment, segments: Sequence[Segment]) -> ValidationResult:
-    """Simulate ``model`` from the middle of the segment before the held-out step to its end."""
+def _window(held_out: Segment, segments: Sequence[Segment]) -> tuple[float, float]:
+    """Return the validation window: the middle of the segment before the step to its end."""
     before = [s for s in segments if s.end <= held_out.start + 1e-9 and s is not held_out]
     start = (0.5 * (before[-1].start + before[-1].end) if before else held_out.start)
-    return validate_model(model=model, t=t, u=u, y=y, start=start, end=held_out.end,
-                          experiment=_label(held_out))
+    return start, held_out.end
+
+
+def _recommend(methods: Sequence[MethodResult], held_out: Segment | None) -> tuple[str, str]:
+    """Return the method with the best validation fit, and why."""
+    if held_out is not None and any(m.validation is not None for m in methods):
+        fits = {m.method: m.validation.fit_percent for m in methods if m.validation}
+        where = f'the held-out {_label(held_out)}'
+    else:
+        fits = {m.method: m.record.fit_percent for m in methods if m.record}
+        where = 'the whole record (no held-out step)'
+    if not fits:
+        return '', ''
+    ranked = sorted(fits, key=fits.get, reverse=True)
+    reason = f'best NRMSE fit on {where}: {fits[ranked[0]]:.1f} %'
+    if len(ranked) > 1:
+        reason += f', next {ranked[1]} {fits[ranked[1]]:.1f} %'
+    return ranked[0], reason
 
 
 def _label(segment: Segment) -> str:

@@ -58,7 +58,8 @@ def test_ideal_plant_gives_the_table_1_gain_and_time_constant(ideal_result):
     for model in models.values():
         assert TAU_RANGE[0] < model.tau < TAU_RANGE[1]
     definitions = {model.tau_definition for model in models.values()}
-    assert len(definitions) == 3 and all(definitions)
+    assert len(definitions) == len(METHODS) and all(definitions)
+    assert models['output_error'].k == pytest.approx(K_TABLE_1, rel=5e-3)
 
 
 def test_the_2v5_step_is_held_out_and_predicted(ideal_result):
@@ -78,7 +79,7 @@ def test_summary_is_one_line_with_both_units_and_the_fits(ideal_result):
     assert '\n' not in summary
     for words in ('rad/s/V', 'rpm/V', 'ms', 'NRMSE fit', 'validated on step +2.5 V'):
         assert words in summary
-    for method, message, values in ideal_result.report():
+    for method, message, values in ideal_result.summary_rows():
         assert values['k'] == ideal_result.models[method].k
         assert values['k_rpm_per_volt'] == pytest.approx(values['k'] * 60 / (2 * math.pi))
         assert 'rpm/V' in message
@@ -144,8 +145,12 @@ def test_validation_amplitude_zero_holds_nothing_out(ideal):
 def test_only_held_out_steps_says_how_to_use_them():
     recording = record({'sequence': ['step'], 'step.amplitudes': [2.5],
                         'step.both_signs': False})
-    with pytest.raises(IdentificationError, match='validation amplitude to 0'):
-        identify([recording])
+    result = identify([recording])
+    step = next(m for m in result.methods if m.method == 'step')
+    assert step.model is None and 'validation amplitude to 0' in step.error
+    # the whole-record fit leaves the held-out step out and is validated on it
+    whole = next(m for m in result.methods if m.method == 'output_error')
+    assert whole.validation.fit_percent > 90.0 and result.recommended == 'output_error'
 
 
 def test_two_recordings_are_joined_on_one_time_line():

@@ -7,10 +7,11 @@ plus optionally the experiment's segment marks (:mod:`pms_ident.segments`).
 - :mod:`.segmentation`: check a recording, find its segments from marks or from u alone;
 - :mod:`.step`: step method (log-slope, as the handout, and nonlinear least squares);
 - :mod:`.frequency`: sine fits, Bode points and a first-order fit to them;
+- :mod:`.output_error`: the whole-record fit of k, tau and the dead time (any excitation);
 - :mod:`.validation`: exact simulation on a measured input and the NRMSE fit;
 - :mod:`.figures`: PNG figures (imported on its own, so matplotlib loads only when used).
 
-Step and frequency results build a :class:`pms_sim.first_order.FirstOrderModel` with
+Step, frequency and output-error results build a :class:`pms_sim.first_order.FirstOrderModel` with
 ``.model()``.
 
 Typical use (``t, u, y`` from a bag, ``marks`` from ``experiment/segments`` if recorded)::
@@ -25,13 +26,15 @@ from pms_ident.identification.errors import IdentificationError
 from pms_ident.identification.frequency import (
     TAU_DEFINITION_FREQUENCY, FrequencyPoint, FrequencyResult, SineFit, fit_sine,
     identify_frequency)
+from pms_ident.identification.output_error import (
+    TAU_DEFINITION_OUTPUT_ERROR, OutputErrorFit, fit_output_error)
 from pms_ident.identification.segmentation import (
     check_recording, detect_segments, find_segments, segment_span)
 from pms_ident.identification.step import (
     TAU_DEFINITION_STEP, TAU_DEFINITION_STEP_NONLINEAR, StepEstimate, StepIdentification,
     StepNonlinearFit, StepResult, identify_step, identify_steps)
 from pms_ident.identification.validation import (
-    ValidationResult, nrmse_fit, simulate_first_order, validate_model)
+    ValidationResult, first_order_scan, nrmse_fit, simulate_first_order, validate_model)
 
 __all__ = [
     'IdentificationError',
@@ -40,5 +43,7 @@ __all__ = [
     'StepEstimate', 'StepIdentification', 'identify_step', 'identify_steps',
     'TAU_DEFINITION_FREQUENCY', 'SineFit', 'FrequencyPoint', 'FrequencyResult', 'fit_sine',
     'identify_frequency',
-    'ValidationResult', 'simulate_first_order', 'nrmse_fit', 'validate_model',
+    'TAU_DEFINITION_OUTPUT_ERROR', 'OutputErrorFit', 'fit_output_error',
+    'ValidationResult', 'first_order_scan', 'simulate_first_order', 'nrmse_fit',
+    'validate_model',
 ]

@@ -25,7 +25,11 @@ from pms_ident.identification.errors import IdentificationError
 from pms_ident.identification.segmentation import check_recording
 from pms_sim.first_order import FirstOrderModel
 
-__all__ = ['ValidationResult', 'simulate_first_order', 'nrmse_fit', 'validate_model']
+__all__ = ['ValidationResult', 'first_order_scan', 'simulate_first_order', 'nrmse_fit',
+           'validate_model']
+
+#: A product of decay factors below this no longer changes a double's sum.
+_NEGLIGIBLE = 2.0 ** -60
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -65,20 +69,48 @@ class ValidationResult:
     rmse: float
 
 
+def first_order_scan(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Solve x[i] = a[i] x[i-1] + b[i] (x[-1] = 0) and the products P[i] = a[0] ... a[i].
+
+    A vectorised doubling scan: pass j composes each element with the one 2^j before it,
+    so log2 N array passes solve it; it stops early once every product of 2^j factors
+    is below 2^-60 (older terms no longer change a double), so a record many time
+    constants long takes about log2(60 tau / dt) passes.
+
+    Parameters
+    ----------
+    a : numpy.ndarray
+        Decay factors in [0, 1].
+    b : numpy.ndarray
+        Inputs, as long as ``a``.
+
+    Returns
+    -------
+    x, products : numpy.ndarray
+        The solution and the prefix products of ``a``.
+    """
+    x = np.array(b, dtype=float)
+    free = np.array(a, dtype=float)
+    shift = 1
+    while shift < x.size:
+        x[shift:] += free[shift:] * x[:-shift]
+        free[shift:] *= free[:-shift]
+        if free[shift:].max(initial=0.0) < _NEGLIGIBLE:
+            # products over 2^j samples are negligible: later passes change nothing, but
+            # the products still need their full length for the free response
+            free = np.exp(np.cumsum(np.log(np.maximum(a, 1e-300))))
+            break
+        shift *= 2
+    return x, free
+
+
 def _responses(t: np.ndarray, u: np.ndarray, *, k: float, tau: float,
                delay: float) -> tuple[np.ndarray, np.ndarray]:
     """Return the forced response (zero initial state) and the free response to a unit one."""
     a = np.exp(-np.diff(t) / tau)
     # prefix compositions of x[i] = a[i] x[i-1] + b[i]: x[i] = free[i] x[0] + forced[i]
-    free = np.concatenate(([1.0], a))
-    forced = np.concatenate(([0.0], (1.0 - a) * k * u[1:]))
-    shift = 1
-    while shift < t.size:
-        forced[shift:] = free[shift:] * forced[:-shift] + forced[shift:]
-        free[shift:] = free[shift:] * free[:-shift]
-        if not free[shift:].any():
-            break
-        shift *= 2
+    forced, free = first_order_scan(np.concatenate(([1.0], a)),
+                                    np.concatenate(([0.0], (1.0 - a) * k * u[1:])))
     if delay == 0.0:
         return forced, free
     # the delayed output is the undelayed one at t - delay: find the sample interval
