@@ -230,3 +230,29 @@ def test_bad_settings_are_refused(settings):
     t, u, y = _record(SEGMENTS)
     with pytest.raises(IdentificationError, match='need 0 < tail_fraction'):
         identify_steps(t=t, u=u, y=y, segments=SEGMENTS, **settings)
+
+
+def _step_from_rest(*, rest, tau=0.04, rate=500.0, noise=0.05, seed=4, transient=0.0):
+    """A 0.8 V step after ``rest`` s of recording at rest (no input change before it)."""
+    t = np.arange(round((rest + 1.0) * rate) + 1) / rate
+    u = np.where(t > rest + 0.5 / rate, 0.8, 0.0)
+    y = simulate_first_order(t=t, u=u, k=K, tau=tau, initial=transient)
+    y += np.random.default_rng(seed).normal(0.0, noise, t.size)
+    segment = Segment(index=1, kind='step', start=float(t[np.argmax(u > 0) - 1]),
+                      end=float(t[-1]), amplitude=0.8)
+    return t, u, y, segment
+
+
+def test_a_flat_rest_that_starts_the_recording_is_settled_however_short():
+    # 0.2 s = 5 tau of rest: its tail starts 3.75 tau into the recording
+    t, u, y, segment = _step_from_rest(rest=0.2)
+    result = identify_step(t=t, u=u, y=y, segment=segment)
+    assert result.k == pytest.approx(K, rel=3 * result.k_stderr / K + 1e-3)
+    assert result.tau == pytest.approx(0.04, abs=3 * result.tau_stderr + 1e-4)
+
+
+def test_a_rest_that_starts_the_recording_while_the_motor_still_moves_is_refused():
+    t, u, y, segment = _step_from_rest(rest=0.2, transient=20.0)
+    with pytest.raises(IdentificationError, match='rest that starts the recording is not '
+                       r'settled: its speed drifts by [\d.]+ rad/s'):
+        identify_step(t=t, u=u, y=y, segment=segment)

@@ -25,7 +25,12 @@ their inverse variances, the error inflated by the Birge ratio when the steps di
 more than their errors allow (e.g. friction makes k depend on the amplitude).
 
 Both tails must start at least 5 tau after the input last changed (else their means are
-biased by the transient and the step is refused with the hold it needs).
+biased by the transient and the step is refused with the hold it needs), with one
+exception judged from the data: a rest at the start of the recording, whose input never
+changed within it, is settled when its output is flat: its drift (the slope of a line
+through it times its length) within the noise floor of the window (``n_sigma`` noise
+deviations or ``floor_fraction`` of the step) and its spread within twice the settled
+tail's noise deviation (or that floor on noise-free data), however short it is in tau.
 
 The input sample u[k] is held over (t[k-1], t[k]], so a jump between u[j-1] and u[j] acts
 from t0 = t[j-1]; the step instant is taken from u itself, not from the mark, so a driver's
@@ -342,9 +347,14 @@ def _identify_step(t: np.ndarray, u: np.ndarray, y: np.ndarray, segment: Segment
     if slope >= 0.0:
         raise IdentificationError(f'{name}: the response does not approach y_ss exponentially')
     tau = -1.0 / slope
-    # both tails must start 5 tau after the input last changed, or their means are biased
+    # both tails must start 5 tau after the input last changed, or their means are biased;
+    # a rest that starts the recording has no known change: its flatness decides
     hold_settled = (t[tail] - step_time) / tau
     rest_settled = (t[first] - t[max(stretch - 1, 0)]) / tau
+    if stretch == 0:
+        _check_flat(t[:jump], y[:jump], drift_limit=threshold,
+                    spread_limit=max(2.0 * noise_std, floor_fraction * abs(rise)), name=name)
+        rest_settled = math.inf
     if min(hold_settled, rest_settled) < _SETTLED_TAUS:
         which, settled = (('step', hold_settled) if hold_settled < _SETTLED_TAUS
                           else ('rest before the step', rest_settled))
@@ -469,6 +479,20 @@ def _log_window(x: np.ndarray, gap: np.ndarray, rise: float, threshold: float,
             f'{name}: only {stop - begin} samples between the baseline and the noise floor; '
             'use a larger step or a faster sample rate')
     return slice(begin, stop)
+
+
+def _check_flat(t: np.ndarray, y: np.ndarray, *, drift_limit: float, spread_limit: float,
+                name: str) -> None:
+    """Raise IdentificationError unless the rest's speed is flat within the limits [rad/s]."""
+    slope = np.polyfit(t - t.mean(), y, 1)[0]
+    drift = abs(slope) * (t[-1] - t[0])
+    spread = float(np.std(y))
+    if drift > drift_limit or spread > spread_limit:
+        raise IdentificationError(
+            f'{name}: the rest that starts the recording is not settled: its speed drifts by '
+            f'{drift:.3g} rad/s (limit {drift_limit:.3g}) and spreads {spread:.3g} rad/s '
+            f'(limit {spread_limit:.3g}); start recording with the motor at rest, or give '
+            'the whole-record fit (method output_error) the record')
 
 
 def _stretch_start(u: np.ndarray, jump: int, level: float, scale: float, *,
