@@ -374,7 +374,8 @@ def identify(recordings: Sequence[Recording], *, validation_amplitude: float = 2
                     'experiment': validation.experiment,
                     'fit_percent': validation.fit_percent, 'rmse': validation.rmse}})
         if model is not None:
-            record = validate_model(model=model, t=t, u=u, y=y, experiment='whole record')
+            record = validate_model(model=model, t=t, u=u, y=y, experiment='whole record',
+                                    input_before=input_before)
             model = dataclasses.replace(model, fit={**model.fit, 'record_validation': {
                 'fit_percent': record.fit_percent, 'rmse': record.rmse}})
         methods.append(MethodResult(method=method, model=model, error=errors[method],

@@ -1,5 +1,8 @@
 """Decode all sensor_msgs/msg/JointState messages of a topic into numpy arrays, fast.
 
+One joint is read: the first, or the one named (``joint=``, for a multi-joint JointState
+such as ros2_control's joint_state_broadcaster publishes).
+
 The PMS driver publishes one joint (``pms_motor``) with one-element position, velocity
 and effort arrays and a constant ``frame_id``, so every message of a recording has the same
 CDR byte layout; only the stamp and the three doubles change. The decoder walks the layout
@@ -47,7 +50,10 @@ class JointStates:
     effort : numpy.ndarray of float64
         Joint effort; the PMS driver puts the applied voltage u there [V].
     joint : str
-        Name of the first joint of the first message ('' without messages).
+        Name of the joint read ('' without messages).
+    empty : frozenset of str
+        Arrays ('position', 'velocity', 'effort') empty in every message (their values
+        are NaN), as opposed to filled with NaN.
 
     Notes
     -----
@@ -60,6 +66,7 @@ class JointStates:
     velocity: np.ndarray
     effort: np.ndarray
     joint: str = ''
+    empty: frozenset[str] = frozenset()
 
     @property
     def stamp(self) -> np.ndarray:
@@ -79,10 +86,11 @@ class _Layout:
     dtype: np.dtype
     structural: np.ndarray
     joint: str
+    empty: frozenset[str]
 
 
-def read_joint_states(bag: BagReader | str | os.PathLike, *,
-                      topic: str = '/joint_states') -> JointStates:
+def read_joint_states(bag: BagReader | str | os.PathLike, *, topic: str = '/joint_states',
+                      joint: str | None = None) -> JointStates:
     """Read and decode all JointState messages of a topic of a bag.
 
     Parameters
@@ -91,6 +99,8 @@ def read_joint_states(bag: BagReader | str | os.PathLike, *,
         An open reader, or the bag to open.
     topic : str
         The JointState topic.
+    joint : str, optional
+        The joint to read; the first of each message if omitted.
 
     Returns
     -------
@@ -100,11 +110,12 @@ def read_joint_states(bag: BagReader | str | os.PathLike, *,
     Raises
     ------
     BagError
-        The bag cannot be read, or the topic is missing or not a JointState topic.
+        The bag cannot be read, the topic is missing or not a JointState topic, or a
+        message lacks the joint.
     """
     if not isinstance(bag, BagReader):
         with BagReader(bag) as reader:
-            return read_joint_states(reader, topic=topic)
+            return read_joint_states(reader, topic=topic, joint=joint)
     info = bag.topics.get(topic)
     if info is None or info.type != JOINT_STATE_TYPE:
         found = info.type if info else 'missing'
@@ -112,21 +123,24 @@ def read_joint_states(bag: BagReader | str | os.PathLike, *,
     table = bag.payload_table(topic)
     if table is not None:
         log_time_ns, rows = table
-        layout = _layout(rows[0].tobytes()) if len(rows) else None
+        layout = _layout(rows[0].tobytes(), joint) if len(rows) else None
         if layout is not None and rows.shape[1] == layout.size:
             buffer = rows.tobytes()
             if _same_structure(buffer, layout):
                 return _vectorised(buffer, layout, log_time_ns)
-    return decode_joint_states(list(bag.messages(topics=[topic])))
+    return decode_joint_states(list(bag.messages(topics=[topic])), joint=joint)
 
 
-def decode_joint_states(messages: Sequence[BagMessage]) -> JointStates:
+def decode_joint_states(messages: Sequence[BagMessage], *,
+                        joint: str | None = None) -> JointStates:
     """Decode JointState messages into arrays, vectorised when all share one layout.
 
     Parameters
     ----------
     messages : sequence of BagMessage
         Messages of one JointState topic, e.g. from ``BagReader.messages(topics=[...])``.
+    joint : str, optional
+        The joint to read; the first of each message if omitted.
 
     Returns
     -------
@@ -136,7 +150,7 @@ def decode_joint_states(messages: Sequence[BagMessage]) -> JointStates:
     Raises
     ------
     BagError
-        A message is not a decodable JointState.
+        A message is not a decodable JointState, or lacks the joint.
 
     Examples
     --------
@@ -146,12 +160,12 @@ def decode_joint_states(messages: Sequence[BagMessage]) -> JointStates:
     """
     log_time_ns = np.fromiter((m.log_time_ns for m in messages), np.int64, len(messages))
     payloads = [m.data for m in messages]
-    layout = _layout(payloads[0]) if payloads else None
+    layout = _layout(payloads[0], joint) if payloads else None
     if layout is not None and all(len(payload) == layout.size for payload in payloads):
         buffer = b''.join(payloads)
         if _same_structure(buffer, layout):
             return _vectorised(buffer, layout, log_time_ns)
-    return _decode_each(payloads, log_time_ns)
+    return _decode_each(payloads, log_time_ns, joint)
 
 
 def _same_structure(buffer: bytes, layout: _Layout) -> bool:
@@ -166,7 +180,7 @@ def _vectorised(buffer: bytes, layout: _Layout, log_time_ns: np.ndarray) -> Join
         stamp_ns=fields['sec'].astype(np.int64) * 1_000_000_000 + fields['nanosec'],
         log_time_ns=log_time_ns,
         **{name: _column(fields, name) for name in _ARRAYS},
-        joint=layout.joint)
+        joint=layout.joint, empty=layout.empty)
 
 
 def _column(fields: np.ndarray, name: str) -> np.ndarray:
@@ -175,25 +189,30 @@ def _column(fields: np.ndarray, name: str) -> np.ndarray:
     return np.full(len(fields), np.nan)
 
 
-def _layout(payload: bytes) -> _Layout | None:
-    """Walk one little-endian JointState payload; None if it is not one."""
+def _layout(payload: bytes, joint: str | None) -> _Layout | None:
+    """Walk one little-endian JointState payload; None if it is not one (or lacks joint)."""
     if payload[:2] != _CDR_LE:
         return None
     walker = _Walker(payload)
     try:
         walker.string()
         names = [walker.string() for _ in range(walker.count())]
-        offsets = {name: walker.doubles() for name in _ARRAYS}
+        arrays = {name: walker.doubles() for name in _ARRAYS}
     except (struct.error, IndexError, UnicodeDecodeError):
         return None
     if not 0 <= len(payload) - walker.end < 4:
         return None
+    index = 0 if joint is None else (names.index(joint) if joint in names else -1)
+    if index < 0 or any(0 < count <= index for _, count in arrays.values()):
+        return None
     fields = {'sec': ('<i4', 4), 'nanosec': ('<u4', 8)}
-    fields.update({name: ('<f8', offset) for name, offset in offsets.items() if offset})
+    fields.update({name: ('<f8', offset + 8 * index)
+                   for name, (offset, count) in arrays.items() if count})
     dtype = np.dtype({
         'names': list(fields), 'formats': [f for f, _ in fields.values()],
         'offsets': [o for _, o in fields.values()], 'itemsize': len(payload)})
-    return _Layout(len(payload), dtype, walker.structural, names[0] if names else '')
+    return _Layout(len(payload), dtype, walker.structural, names[index] if names else '',
+                   frozenset(name for name, (_, count) in arrays.items() if not count))
 
 
 class _Walker:
@@ -221,34 +240,47 @@ class _Walker:
         self.end += size
         return text
 
-    def doubles(self) -> int:
-        """Skip a float64 sequence; return the offset of its first element (0 if empty)."""
+    def doubles(self) -> tuple[int, int]:
+        """Skip a float64 sequence; return the offset of its first element and its length."""
         size = self.count()
         if not size:
-            return 0
+            return 0, 0
         self._align(8)
         offset = self.end
         self.end += 8 * size
         if len(self._payload) < self.end:
             raise IndexError('sequence beyond the payload')
-        return offset
+        return offset, size
 
     def _align(self, size: int) -> None:
         # CDR aligns relative to the end of the 4-byte encapsulation header.
         self.end += -(self.end - 4) % size
 
 
-def _decode_each(payloads: list[bytes], log_time_ns: np.ndarray) -> JointStates:
+def _decode_each(payloads: list[bytes], log_time_ns: np.ndarray,
+                 joint: str | None) -> JointStates:
     messages = [decode(JOINT_STATE_TYPE, payload) for payload in payloads]
+    indices = []
+    for number, message in enumerate(messages):
+        if joint is None:
+            indices.append(0)
+        elif joint in message.name:
+            indices.append(list(message.name).index(joint))
+        else:
+            raise BagError(f'JointState message {number} has no joint {joint!r} (it has '
+                           f'{", ".join(message.name) or "none"}); pass --joint NAME')
     return JointStates(
         stamp_ns=np.array(
             [m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec for m in messages],
             dtype=np.int64),
         log_time_ns=log_time_ns,
-        **{name: np.array([_first(getattr(m, name)) for m in messages], dtype=np.float64)
+        **{name: np.array([_element(getattr(m, name), i) for m, i in zip(messages, indices)],
+                          dtype=np.float64)
            for name in _ARRAYS},
-        joint=messages[0].name[0] if messages and messages[0].name else '')
+        joint=(messages[0].name[indices[0]] if messages and messages[0].name else ''),
+        empty=frozenset(name for name in _ARRAYS
+                        if not any(len(getattr(m, name)) for m in messages)))
 
 
-def _first(values: np.ndarray) -> float:
-    return float(values[0]) if len(values) else np.nan
+def _element(values: np.ndarray, index: int) -> float:
+    return float(values[index]) if len(values) > index else np.nan

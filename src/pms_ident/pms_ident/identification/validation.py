@@ -184,7 +184,8 @@ def nrmse_fit(*, y: np.ndarray, y_hat: np.ndarray) -> float:
 
 def validate_model(*, model: FirstOrderModel, t: np.ndarray, u: np.ndarray, y: np.ndarray,
                    start: float | None = None, end: float | None = None,
-                   experiment: str = '') -> ValidationResult:
+                   experiment: str = '', input_before: float | None = None
+                   ) -> ValidationResult:
     """Simulate ``model`` on a measured input and compare it with the measured output.
 
     The model state at the first sample is estimated by least squares (it enters the
@@ -201,6 +202,10 @@ def validate_model(*, model: FirstOrderModel, t: np.ndarray, u: np.ndarray, y: n
         Compare only samples with start <= t <= end [s] (default: all).
     experiment : str
         Label of the held-out experiment, kept in the result.
+    input_before : float, optional
+        Input held before the window's first sample [V] (a record that starts at the
+        instant the input changed): the model starts from rest a sample interval
+        earlier. Without it u at the first sample is taken to have been held before.
 
     Raises
     ------
@@ -213,7 +218,12 @@ def validate_model(*, model: FirstOrderModel, t: np.ndarray, u: np.ndarray, y: n
     stop = np.searchsorted(t, np.inf if end is None else end, side='right')
     window = slice(int(first), int(stop))
     t, u, y = check_recording(t=t[window], u=u[window], y=y[window])
-    forced, free = _responses(t, u, k=model.k, tau=model.tau, delay=model.delay)
+    if input_before is None:
+        forced, free = _responses(t, u, k=model.k, tau=model.tau, delay=model.delay)
+    else:
+        forced, free = (response[1:] for response in _responses(
+            np.concatenate(([t[0] - (t[1] - t[0])], t)), np.concatenate(([input_before], u)),
+            k=model.k, tau=model.tau, delay=model.delay))
     initial = float(np.dot(free, y - forced) / np.dot(free, free))
     y_hat = forced + free * initial
     return ValidationResult(
