@@ -3,11 +3,11 @@
 - :func:`read_table`: a CSV or whitespace-separated text file (MATLAB exports, Arduino
   logs) with columns chosen by header name or index; speed in rad/s, rpm or deg/s, or a
   position in rad or deg turned into speed by :func:`speed_from_position`;
-- :func:`speed_from_position`: the central difference
-  (p[n+1] - p[n-1]) / (t[n+1] - t[n-1]), one-sided at the two ends. It estimates the speed
-  at t[n] itself (a backward difference lags by half a sample interval, which a fit would
-  report as dead time) and is exact for a position quadratic in time, on irregular
-  sample times too;
+- :func:`speed_from_position`: the three-point central difference, the slope at t[n] of
+  the parabola through samples n-1, n, n+1 ((p[n+1] - p[n-1]) / (t[n+1] - t[n-1]) on a
+  uniform grid), one-sided at the two ends. It estimates the speed at t[n] itself (a
+  backward difference lags by half a sample interval, which a fit would report as dead
+  time) and is exact for a position quadratic in time, on irregular sample times too;
 - :func:`hold_commands`: an input logged as its own topic (std_msgs/Float64, e.g.
   ``/voltage_command``): each value is held from its log time until the next, and sample
   n gets the value in force at t[n-1], the start of the interval (t[n-1], t[n]] it acts on
@@ -57,7 +57,9 @@ def speed_from_position(*, t: np.ndarray, position: np.ndarray) -> np.ndarray:
     if t.size < 2:
         raise IdentificationError(f'too short: {t.size} samples, a speed needs at least 2')
     speed = np.empty(t.size)
-    speed[1:-1] = (position[2:] - position[:-2]) / (t[2:] - t[:-2])
+    before, after = t[1:-1] - t[:-2], t[2:] - t[1:-1]
+    speed[1:-1] = ((position[2:] - position[1:-1]) * before / after
+                   + (position[1:-1] - position[:-2]) * after / before) / (before + after)
     speed[0] = (position[1] - position[0]) / (t[1] - t[0])
     speed[-1] = (position[-1] - position[-2]) / (t[-1] - t[-2])
     return speed
