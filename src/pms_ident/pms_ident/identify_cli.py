@@ -91,7 +91,7 @@ def read_recording(path: str, *, joint_states_topic: str = '/joint_states',
                            '--joint-states-topic')
         states = read_joint_states(bag, topic=joint_states_topic, joint=joint)
         if len(states) == 0:
-            raise BagError(f'{path}: {joint_states_topic} has no message')
+            raise BagError(f'{path}: too short: {joint_states_topic} has no message')
         stamp_ns = states.stamp_ns
         if not stamp_ns.any():
             stamp_ns = states.log_time_ns  # a publisher that leaves the header unstamped
@@ -227,8 +227,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f'{_PROG}: error: {" ".join(str(error).split())}', file=sys.stderr)
         return 1
     except OSError as error:
-        print(f'{_PROG}: error: {error.filename or args.output}: {error.strerror}',
-              file=sys.stderr)
+        print(f'{_PROG}: error: cannot write {args.output}: {error.strerror}', file=sys.stderr)
         return 1
     print(result.summary())
     print(f'wrote {args.output}')

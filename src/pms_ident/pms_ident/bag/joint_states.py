@@ -258,7 +258,7 @@ class _Walker:
 
 
 def _decode_each(payloads: list[bytes], log_time_ns: np.ndarray,
-                 joint: str | None) -> JointStates:
+                 joint: str | None = None) -> JointStates:
     messages = [decode(JOINT_STATE_TYPE, payload) for payload in payloads]
     indices = []
     for number, message in enumerate(messages):

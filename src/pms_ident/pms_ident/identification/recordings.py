@@ -10,8 +10,10 @@
   time) and is exact for a position quadratic in time, on irregular sample times too;
 - :func:`hold_commands`: an input logged as its own topic (std_msgs/Float64, e.g.
   ``/voltage_command``): each value is held from its log time until the next, and sample
-  n gets the value in force at t[n-1], the start of the interval (t[n-1], t[n]] it acts on
-  (SPEC §3). Samples before the first command are dropped.
+  n gets the value in force at the middle of the interval (t[n-1], t[n]] it acts on
+  (SPEC §3), the one held for most of it; a command logged within the interval thus
+  shifts the input by less than half an interval, which the fitted dead time absorbs.
+  Samples whose interval starts before the first command are dropped.
 """
 
 from __future__ import annotations
@@ -81,9 +83,9 @@ def hold_commands(*, sample_ns: np.ndarray, command_ns: np.ndarray,
     Returns
     -------
     covered : numpy.ndarray of bool
-        Samples whose interval starts at or after the first command.
+        Samples whose interval's middle is at or after the first command.
     u : numpy.ndarray
-        The command in force at each covered sample's interval start [V].
+        The command in force at each covered sample's interval middle [V].
 
     Raises
     ------
@@ -96,8 +98,8 @@ def hold_commands(*, sample_ns: np.ndarray, command_ns: np.ndarray,
         raise IdentificationError('the input topic has no message')
     order = np.argsort(command_ns, kind='stable')
     command_ns, values = command_ns[order], values[order]
-    starts = np.concatenate((sample_ns[:1], sample_ns[:-1]))
-    index = np.searchsorted(command_ns, starts, side='right') - 1
+    middles = np.concatenate((sample_ns[:1], sample_ns[:-1] + np.diff(sample_ns) // 2))
+    index = np.searchsorted(command_ns, middles, side='right') - 1
     covered = index >= 0
     covered[0] = False  # its interval starts before the recording
     if np.count_nonzero(covered) == 0:
@@ -129,16 +131,19 @@ def read_table(path: str | Path, *, columns: tuple[str, str, str] = ('0', '1', '
     Raises
     ------
     IdentificationError
-        The unit is unknown, a column is missing, or a value is not a number.
-    OSError
-        The file cannot be read.
+        The file cannot be read, the unit is unknown, a column is missing, or a value is
+        not a number.
     """
     if y_unit not in SPEED_UNITS and y_unit not in POSITION_UNITS:
         raise IdentificationError(
             f'unknown unit {y_unit!r} for y; use one of '
             f'{", ".join([*SPEED_UNITS, *POSITION_UNITS])}')
     path = Path(path)
-    lines = [line for line in path.read_text().splitlines() if line.strip()]
+    try:
+        lines = [line for line in path.read_text().splitlines() if line.strip()]
+    except (OSError, UnicodeDecodeError) as error:
+        raise IdentificationError(f'{path}: cannot read it: '
+                                  f'{getattr(error, "strerror", None) or error}') from None
     if not lines:
         raise IdentificationError(f'{path}: empty')
     delimiter = ',' if ',' in lines[0] else None
