@@ -5,7 +5,10 @@ repeated for ``--minutes`` on the virtual PMS (friction off, so the vectorised s
 runs), then times in the same run:
 
 - ``identify``: the offline pipeline of ``pms_ident identify`` (vectorised MCAP decode,
-  segment detection from u, step and frequency methods, validation), figures off;
+  segment detection from u, step, frequency and whole-record methods, validation),
+  figures off;
+- ``output_error``: the whole-record fit alone on the decoded 3.6 M samples (fitted on the
+  first 300 000, then refined on all; see :mod:`pms_ident.identification.output_error`);
 - the floor: ``rosbags`` AnyReader merely deserialising the same messages one by one.
 
 Run: ``.venv/bin/python benchmarks/bench_identify.py [--minutes 60]``.
@@ -19,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from pms_ident import pipeline
+from pms_ident.identification import fit_output_error
 from pms_ident.bag.joint_states import JointStates
 from pms_ident.bag.synthetic import write_joint_state_bag
 from pms_ident.excitation import Program
@@ -52,6 +56,14 @@ def time_identify(path: Path) -> tuple[float, str]:
     return time.perf_counter() - start, result.summary()
 
 
+def time_output_error(path: Path) -> tuple[float, str]:
+    recording = read_recording(str(path))
+    start = time.perf_counter()
+    fit = fit_output_error(t=recording.t, u=recording.u, y=recording.y)
+    return time.perf_counter() - start, (f'k {fit.k:.5g} rad/s/V, tau {1e3 * fit.tau:.4g} ms, '
+                                         f'delay {1e3 * fit.delay:.3g} ms')
+
+
 def time_rosbags(path: Path) -> tuple[float, int]:
     from rosbags.highlevel import AnyReader
     start = time.perf_counter()
@@ -72,8 +84,11 @@ def main():
     count = build_bag(path, args.minutes)
     print(f'bag: {path} ({count} messages; ready in {time.perf_counter() - start:.0f} s)')
     identify_s, summary = time_identify(path)
+    whole_s, fitted = time_output_error(path)
     rosbags_s, decoded = time_rosbags(path)
     print(f'identify: {identify_s:.1f} s  ({summary[:160]}...)')
+    print(f'output_error fit: {whole_s:.1f} s ({fitted}); ratio to rosbags-deserialise '
+          f'{whole_s / rosbags_s:.2f}')
     print(f'rosbags deserialise only: {rosbags_s:.1f} s for {decoded} messages')
     print(f'ratio identify / rosbags-deserialise = {identify_s / rosbags_s:.2f}')
 

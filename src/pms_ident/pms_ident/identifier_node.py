@@ -5,7 +5,8 @@ growing numpy buffers and the segment marks of ``experiment/segments``, and runs
 :func:`pms_ident.pipeline.identify` — the routine the ``identify`` command line tool runs
 on bags — on ``~/identify`` (std_srvs/Trigger: the response's message is the one-line
 summary, k [rad/s/V and rpm/V], tau [ms] per method and the NRMSE fits; asked again with no
-new sample or mark it answers the same without identifying again) and, when
+new sample or mark it answers the same without identifying again; the whole-record fit,
+``output_error``, runs on every recording) and, when
 ``identify_on_segment_end`` is true, after each step or sine segment ends. Works live
 (realtime or lockstep), fed by the player, and with ``use_sim_time``. A sample stamped
 no later than the previous one (a restarted player or driver) starts a new recording.
@@ -20,6 +21,13 @@ PlotJuggler's diagnostics parser turns every numeric KeyValue into a plottable s
 (``/identifier/model/identifier: step/k``), so a model's evolution under
 ``identify_on_segment_end`` can be watched; the full model is in the YAML files.
 
+Other drivers: ``joint`` names the joint of a multi-joint JointState (default the PMS
+driver's ``pms_motor``, else the first); ``input_topic`` names a std_msgs/Float64 input
+[V] when the JointState has no effort (each value held from its receive time on the
+node's clock until the next, :func:`pms_ident.identification.recordings.hold_commands`;
+that clock must be the one that stamps joint_states, e.g. both ROS time under
+``use_sim_time``).
+
 Subscription QoS: ``joint_states`` reliable, keep last 100000 (25 s at the lockstep
 driver's ~4000 samples/s), so nothing is lost while an identification blocks the executor
 for a few seconds (the publisher's reliable keep-last 100 is compatible; DDS keeps
@@ -29,11 +37,16 @@ receiving into this reader's history meanwhile); the marks as published
 
 from __future__ import annotations
 
+import dataclasses
+import math
+
+import numpy as np
+
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
-from std_msgs.msg import String
+from std_msgs.msg import Float64, String
 from std_srvs.srv import Trigger
 
 from pms_driver import interface
@@ -42,6 +55,7 @@ from pms_ident import pipeline
 from pms_ident.errors import PmsIdentError
 from pms_ident.excitation import MAX_VOLTAGE
 from pms_ident.experiment_node import SEGMENTS_QOS
+from pms_ident.identification.recordings import hold_commands
 from pms_ident.segments import SEGMENTS_TOPIC, SegmentFormatError, decode_mark
 from pms_sim.errors import PmsSimError
 
@@ -61,6 +75,10 @@ IDENTIFIER_PARAMS = (
     Param('identify_on_segment_end', False, 'also identify each time a step or sine segment '
           'ends'),
     Param('write_figures', True, 'write the figures (a second or two per identification)'),
+    Param('joint', interface.JOINT_NAME, 'joint of the JointState to identify (when absent '
+          'from a message: its first joint)', read_only=True),
+    Param('input_topic', '', 'std_msgs/Float64 topic of the input [V] when the JointState has '
+          'no effort (empty: the effort)', read_only=True),
 )
 
 #: Segment kinds whose end triggers an identification with ``identify_on_segment_end``.
@@ -81,6 +99,10 @@ class IdentifierNode(Node):
         self._samples = self.create_subscription(
             JointState, interface.JOINT_STATES, self._on_sample, IDENTIFIER_SAMPLE_QOS)
         self.create_subscription(String, SEGMENTS_TOPIC, self._on_mark, SEGMENTS_QOS)
+        self._commands: tuple[list[int], list[float]] = ([], [])
+        if self._params['input_topic']:
+            self.create_subscription(Float64, self._params['input_topic'], self._on_command,
+                                     IDENTIFIER_SAMPLE_QOS)
         self._model_pub = self.create_publisher(DiagnosticArray, '~/model', MODEL_QOS)
         self.create_service(Trigger, '~/identify', self._on_identify)
         self.get_logger().info(
@@ -89,12 +111,29 @@ class IdentifierNode(Node):
             f'{self._params["validation_amplitude"]:g} V')
 
     # ---- inputs ------------------------------------------------------------------------
+    def _on_command(self, msg: Float64) -> None:
+        self._commands[0].append(self.get_clock().now().nanoseconds)
+        self._commands[1].append(msg.data)
+
+    def _read(self, msg: JointState) -> tuple[float, float] | None:
+        """Return (u [V], y [rad/s]) of the joint, None without a finite sample."""
+        names = list(msg.name)
+        joint = self._params['joint']
+        index = names.index(joint) if joint in names else 0
+        from_topic = bool(self._params['input_topic'])
+        try:
+            y = msg.velocity[index]
+            u = math.nan if from_topic else msg.effort[index]
+        except IndexError:
+            return None
+        return (u, y) if math.isfinite(y) and (from_topic or math.isfinite(u)) else None
+
     def _on_sample(self, msg: JointState) -> None:
-        sample = interface.read_joint_state(msg)
+        sample = self._read(msg)
         if sample is None:
             self._rejected += 1
             self.get_logger().warning(f'ignored {self._rejected} joint_states without a '
-                                      f'finite {interface.JOINT_NAME} sample',
+                                      f'finite {self._params["joint"]} sample',
                                       throttle_duration_sec=5.0)
             return
         stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
@@ -105,8 +144,9 @@ class IdentifierNode(Node):
                 f'{stamp_ns * 1e-9:.6f} s: starting a new recording')
             self._buffer.clear()
             self._marks = []
+            self._commands = ([], [])
             self._pending_end = None
-        self._buffer.append(stamp_ns, sample[3], sample[2])
+        self._buffer.append(stamp_ns, *sample)
         if self._pending_end is not None and stamp_ns * 1e-9 >= self._pending_end:
             self._pending_end = None
             self._identify('segment end')
@@ -130,7 +170,8 @@ class IdentifierNode(Node):
     def _on_identify(self, _request: Trigger.Request,
                      response: Trigger.Response) -> Trigger.Response:
         # a request resent for a lost response, with no new data, gets the same answer
-        key = (len(self._buffer), self._buffer.last_stamp_ns, len(self._marks))
+        key = (len(self._buffer), self._buffer.last_stamp_ns, len(self._marks),
+               len(self._commands[0]))
         if self._request_answer is None or self._request_answer[0] != key:
             self._request_answer = key, self._identify('request')
         response.success, response.message = self._request_answer[1]
@@ -143,6 +184,13 @@ class IdentifierNode(Node):
             marks=self._marks, name=f'{self._samples.topic_name} received by '
             f'{self.get_fully_qualified_name()}')
         try:
+            if self._params['input_topic']:
+                covered, u = hold_commands(sample_ns=recording.stamp_ns,
+                                           command_ns=np.array(self._commands[0]),
+                                           values=np.array(self._commands[1]))
+                recording = dataclasses.replace(
+                    recording, stamp_ns=recording.stamp_ns[covered], u=u,
+                    y=recording.y[covered])
             result = pipeline.identify([recording],
                                        validation_amplitude=self._params['validation_amplitude'])
         except (PmsIdentError, PmsSimError) as error:
