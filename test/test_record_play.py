@@ -355,7 +355,7 @@ def _truncated_header(tmp):
 
 
 def _non_utf8_metadata(tmp):
-    """The reference bag with a byte in its metadata.yaml that is not UTF-8."""
+    """Return the reference bag with a byte in its metadata.yaml that is not UTF-8."""
     (tmp / 'latin1').mkdir()
     (tmp / 'latin1' / 'rec_js_0.mcap').write_bytes((REC_JS / 'rec_js_0.mcap').read_bytes())
     (tmp / 'latin1' / 'metadata.yaml').write_bytes(

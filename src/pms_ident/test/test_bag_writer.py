@@ -271,7 +271,7 @@ CHUNK_DURATION_NS = 250_000_000
 
 
 def _crash_copy(source, target):
-    """What a SIGKILL at this instant would leave: the bag directory as it is on disk."""
+    """Copy what a SIGKILL at this instant would leave: the bag directory as on disk."""
     target.mkdir()
     for name in ('metadata.yaml', f'{source.name}_0.mcap'):
         (target / name).write_bytes((source / name).read_bytes())

@@ -449,7 +449,7 @@ def parse_metadata(text: str, *, root: str | None = None, source: str) -> BagMet
 
 
 def _integers(metadata: BagMetadata) -> Iterator[tuple[str, Any]]:
-    """The integer fields of the metadata, named as in the YAML."""
+    """Yield the integer fields of the metadata, named as in the YAML."""
     yield 'version', metadata.version
     yield 'starting_time', metadata.starting_time_ns
     yield 'duration', metadata.duration_ns

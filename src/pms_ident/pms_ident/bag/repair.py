@@ -128,7 +128,7 @@ def repair_bag(path: str | os.PathLike, *,
 
 
 def _metadata_agrees(path: Path, info: BagInfo) -> bool:
-    """True if metadata.yaml exists and counts what the storage files hold."""
+    """Return whether metadata.yaml exists and counts what the storage files hold."""
     if not (path / _METADATA).is_file():
         return False
     metadata = read_metadata_file(path / _METADATA)
