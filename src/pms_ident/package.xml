@@ -21,6 +21,8 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <!-- pip: foxglove-sdk (requirements.txt); no rosdep key -->
 
   <test_depend>python3-pytest</test_depend>
 
