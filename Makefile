@@ -9,7 +9,7 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export AMENT_PREFIX_PATH := $(abspath $(VENV))
 export MPLBACKEND := Agg
 
-.PHONY: setup demo test lint clean
+.PHONY: setup demo test lint clean node-deps
 
 setup: $(STAMP)
 	$(COLCON) build --base-paths src --build-base build/colcon --install-base $(VENV) \
@@ -25,6 +25,10 @@ demo: setup
 
 test: setup
 	$(VENV)/bin/python -m pytest
+
+# The Foxglove client library test/test_live.py drives (pinned in test/js/package-lock.json).
+node-deps:
+	cd test/js && npm ci --no-audit --no-fund
 
 lint: setup
 	$(VENV)/bin/python -m flake8 src test benchmarks
