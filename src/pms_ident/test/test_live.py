@@ -64,3 +64,18 @@ def test_gap_counter_counts_the_sequence_numbers_never_seen():
     assert (counter.received, counter.dropped) == (5, 5)
     assert counter.observe(1) == 0  # a restarted publisher counts from 1 again
     assert counter.observe(None) == 0 and counter.received == 7
+
+
+def test_the_shipped_layout_is_the_one_built_and_shows_only_rig_topics():
+    import json
+    import re
+    from pathlib import Path
+
+    from pms_ident.live_layout import lab_layout
+    shipped = Path(__file__).resolve().parents[1] / 'config' / 'pms_lab.json'
+    text = lab_layout().to_json()
+    assert json.loads(shipped.read_text()) == json.loads(text), \
+        'regenerate: python -m pms_ident.live_layout src/pms_ident/config/pms_lab.json'
+    topics = set(re.findall(r'"(?:value|topicPath|topicToRender)":"(/[a-z_/]+)', text))
+    assert {t.partition('.')[0] for t in topics} <= set(rig_topics(''))
+    assert '"panelType":"Parameters"' in text
