@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import datetime
 import importlib
-import inspect
 from collections.abc import Callable
 from typing import Any
 
@@ -43,7 +42,8 @@ from rclpy.node import Node
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
 from rclpy.topic_endpoint_info import TopicEndpointInfo
 
-from pms_driver.node_tools import Param, ParameterBinding, StartupError, run_node
+from pms_driver.node_tools import (MessageInfoCallback, Param, ParameterBinding, StartupError,
+                                   run_node)
 from pms_ident.bag import BagWriter, make_qos_profile
 from pms_ident.bag.mcap_file import DEFAULT_CHUNK_SIZE
 from pms_ident.errors import BagError
@@ -176,27 +176,6 @@ def subscription_qos(offers: list[QoSProfile]) -> QoSProfile:
                     else DurabilityPolicy.VOLATILE))
 
 
-class _MessageInfoCallback:
-    """A subscription callback taking ``(message, message_info)`` under every executor.
-
-    rclpy picks the two-argument form by the callback's signature. The Jazzy
-    ``EventsExecutor`` then passes the ``(message, info)`` tuple as one argument (its
-    ``HandleSubscriptionReady`` calls ``callback(msg_info)``) where the other executors pass
-    two, so this callable declares two parameters and accepts both.
-    """
-
-    __signature__ = inspect.Signature([
-        inspect.Parameter('message', inspect.Parameter.POSITIONAL_ONLY),
-        inspect.Parameter('info', inspect.Parameter.POSITIONAL_ONLY)])
-
-    def __init__(self, handler: Callable[[bytes, dict], None]) -> None:
-        self._handler = handler
-
-    def __call__(self, *args: Any) -> None:
-        message, info = args if len(args) == 2 else args[0]
-        self._handler(message, info)
-
-
 class RecorderNode(Node):
     """Subscribe to the configured topics as their publishers appear; write a bag."""
 
@@ -275,7 +254,7 @@ class RecorderNode(Node):
         qos = subscription_qos(offers)
         self._counts[topic] = 0
         self._recorded[topic] = self.create_subscription(
-            msg_type, topic, _MessageInfoCallback(self._writer(topic)), qos, raw=True)
+            msg_type, topic, MessageInfoCallback(self._writer(topic)), qos, raw=True)
         self.get_logger().info(
             f'recording {topic} [{type_name}] from {len(publishers)} publisher(s), '
             f'{qos.reliability.name.lower()}, {qos.durability.name.lower()}')
