@@ -6,7 +6,9 @@ Prints, each as the median of ``--runs`` runs:
 - lockstep steps per second of the driver (1 kHz, ideal preset) answered by one process,
   its real-time factor, and its ratio to the floor;
 - realtime tick jitter at 500 Hz and 1 kHz from the joint_states stamps (p50/p99/max of
-  |interval - period|) and the driver's overrun count.
+  |interval - period|) and the driver's overrun count;
+- the same at 1 kHz while another process floods voltage_command at up to 50 k/s, and the
+  ratio of overruns with the flood to without (the goal: within 2x).
 
 Run: ``.venv/bin/python benchmarks/bench_driver.py`` after ``make setup``.
 """
@@ -40,6 +42,27 @@ try:
     while rclpy.ok():
         executor.spin_once(timeout_sec=0.1)
 except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
+    pass
+"""
+
+
+FLOOD = r"""
+import sys, time, rclpy
+from std_msgs.msg import Float64
+from pms_driver import interface
+rclpy.init()
+node = rclpy.create_node('flood')
+pub = node.create_publisher(Float64, interface.VOLTAGE_COMMAND, interface.COMMAND_QOS)
+rate, seconds = float(sys.argv[1]), float(sys.argv[2])
+msg, sent, start = Float64(data=0.0), 0, time.perf_counter()
+print('ready', flush=True)
+try:
+    while (elapsed := time.perf_counter() - start) < seconds:
+        if sent < rate * elapsed:
+            pub.publish(msg)
+            sent += 1
+    print(f'{sent / elapsed:.0f}', flush=True)
+except KeyboardInterrupt:
     pass
 """
 
@@ -139,12 +162,22 @@ def lockstep_rate(domain, count):
         _stop(driver)
 
 
-def realtime_jitter(domain, rate_hz, seconds):
-    """|stamp interval - period| percentiles [us] of the realtime driver at rate_hz."""
+def realtime_jitter(domain, rate_hz, seconds, *, flood=0.0):
+    """|stamp interval - period| percentiles [us] of the realtime driver at rate_hz.
+
+    With ``flood`` > 0 another process publishes voltage_command at up to that rate [1/s]
+    for the whole measurement. Returns p50, p99, max, overruns (and the flood's rate).
+    """
     from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import JointState
     from pms_driver import interface
-    driver = _driver(domain, {'time_mode': 'realtime', 'rate_hz': float(rate_hz)})
+    driver = _driver(domain, {'time_mode': 'realtime', 'rate_hz': float(rate_hz),
+                              'single_commander': False})
+    flooder = None
+    if flood:
+        flooder = subprocess.Popen([sys.executable, '-c', FLOOD, str(flood), str(seconds + 3)],
+                                   env=_env(domain), stdout=subprocess.PIPE, text=True)
+        assert flooder.stdout.readline().strip() == 'ready'
     try:
         rclpy, context, node, executor = _probe(domain, 'events')
         stamps, overruns = [], ['0']
@@ -165,10 +198,13 @@ def realtime_jitter(domain, rate_hz, seconds):
         deviation = np.abs(np.diff(stamps[rate_hz // 10:]) - 1.0 / rate_hz) * 1e6
         node.destroy_node()
         rclpy.shutdown(context=context)
+        flood_rate = flooder.stdout.readline().strip() if flooder else ''
         return np.percentile(deviation, 50), np.percentile(deviation, 99), deviation.max(), \
-            overruns[0]
+            overruns[0], flood_rate
     finally:
         _stop(driver)
+        if flooder is not None:
+            _stop(flooder)
 
 
 def main():
@@ -191,6 +227,17 @@ def main():
         print(f'realtime {rate} Hz: |interval - period| p50 {p50:.0f} us, p99 {p99:.0f} us, '
               f'max {worst:.0f} us (median of {args.runs} runs); overruns per run: '
               f'{", ".join(r[3] for r in runs)}')
+    quiet = [realtime_jitter(args.domain, 1000, 5.0) for _ in range(args.runs)]
+    flooded = [realtime_jitter(args.domain, 1000, 5.0, flood=50_000.0)
+               for _ in range(args.runs)]
+    for name, runs in (('without flood', quiet), ('with flood', flooded)):
+        p99, worst = (statistics.median(r[i] for r in runs) for i in (1, 2))
+        rates = f' (flood achieved {", ".join(r[4] for r in runs)} /s)' if runs[0][4] else ''
+        print(f'realtime 1 kHz {name}: p99 {p99:.0f} us, max {worst:.0f} us, overruns '
+              f'{", ".join(r[3] for r in runs)}{rates}')
+    ratio = (statistics.median(int(r[3]) for r in flooded)
+             / max(1, statistics.median(int(r[3]) for r in quiet)))
+    print(f'overruns with / without flood (medians): {ratio:.2f} (goal <= 2)')
 
 
 if __name__ == '__main__':

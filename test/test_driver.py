@@ -10,7 +10,10 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from std_msgs.msg import Float64
+
+from pms_driver import interface
 
 from emulator_process import Emulator
 from ros_helpers import Listener
@@ -113,3 +116,28 @@ def test_serial_backend_counters_reach_the_diagnostics(launch, ros_node, tmp_pat
     values = {kv.key: kv.value for kv in diagnostics[-1].status[0].values}
     assert values['backend'] == 'serial'
     assert int(values['device_samples']) > 0 and values['device_crc_errors'] == '0'
+
+
+def test_a_command_flood_is_absorbed_newest_wins_and_reported(launch, ros_node):
+    diagnostics = []
+    ros_node.node.create_subscription(DiagnosticArray, '/diagnostics', diagnostics.append, 10)
+    listener = Listener(ros_node)
+    flood = ros_node.node.create_publisher(Float64, interface.VOLTAGE_COMMAND,
+                                           interface.COMMAND_QOS)
+    launch('pms_driver', 'driver', params={'time_mode': 'realtime', 'rate_hz': 200.0})
+    ros_node.spin_until(lambda: flood.get_subscription_count() > 0, message='a match')
+
+    def reported():
+        for _ in range(500):
+            flood.publish(Float64(data=0.3))
+        flood.publish(Float64(data=0.7))  # the newest: what the driver must apply
+        return any('command flood' in d.status[0].message for d in diagnostics)
+
+    ros_node.spin_until(reported, timeout=60.0, message='a command flood reported')
+    report = next(d.status[0] for d in diagnostics if 'command flood' in d.status[0].message)
+    values = {kv.key: kv.value for kv in report.values}
+    assert report.level == DiagnosticStatus.WARN
+    assert int(values['commands_superseded']) > 0
+    assert float(values['command_rate_hz']) > 4 * 200.0
+    ros_node.spin_until(lambda: listener.samples and listener.samples[-1][3] == 0.7,
+                        message='the newest command applied')

@@ -16,9 +16,9 @@ EXECUTABLES = [('pms_controllers', 'velocity_controller'), ('pms_driver', 'drive
 OTHER_NODE = '/other_node:\n  ros__parameters:\n    p: 1.0\n'
 
 
-def run(package, executable, args, env):
+def run(package, executable, args, env, cwd):
     return subprocess.run([str(executable_path(package, executable)), '--ros-args', *args],
-                          env=env, capture_output=True, text=True, timeout=120)
+                          env=env, cwd=cwd, capture_output=True, text=True, timeout=120)
 
 
 @pytest.mark.parametrize('package, executable', EXECUTABLES, ids=[e for _, e in EXECUTABLES])
@@ -38,7 +38,7 @@ def test_bad_start_up_input_is_one_line_and_exit_2(tmp_path, ros_env, package, e
     if content is not None:
         path.write_text(content)
     args = [arg.format(file=path, missing=tmp_path / 'missing.yaml') for arg in args]
-    result = run(package, executable, args, ros_env)
+    result = run(package, executable, args, ros_env, tmp_path)
     errors = [line for line in result.stderr.splitlines() if line.startswith('error:')]
     assert result.returncode == 2, result.stderr
     assert 'Traceback' not in result.stderr
@@ -52,6 +52,7 @@ def test_unset_discovery_range_defaults_to_this_machine(ros_env, tmp_path):
            if key != 'ROS_AUTOMATIC_DISCOVERY_RANGE'}
     path = tmp_path / 'params.yaml'
     path.write_text(OTHER_NODE)  # stops the node right after it has started
-    result = run('pms_controllers', 'velocity_controller', ['--params-file', str(path)], env)
+    result = run('pms_controllers', 'velocity_controller', ['--params-file', str(path)], env,
+                 tmp_path)
     assert result.returncode == 2
     assert 'discovery: this machine only' in result.stderr + result.stdout

@@ -39,6 +39,7 @@ second one commands within ``commander_window`` of another (an experiment and a
 controller, or a second student's controller on the same domain), it holds 0 V, reports
 ERROR in /diagnostics naming the nodes that publish voltage_command, and takes commands
 again once only one has been commanding for ``commander_window``, or after ``~/enable``.
+In lockstep only the writer that commanded first steps the simulation meanwhile.
 """
 
 from __future__ import annotations
@@ -334,7 +335,11 @@ class DriverNode(Node):
         if not self._gate.offer(msg.data, now=now):
             self.get_logger().warning(f'refused non-finite voltage_command {msg.data}',
                                       throttle_duration_sec=1.0)
-        # in lockstep a refused command still answers the sample: the held one is kept
+        # in lockstep a refused command still answers the sample: the held one is kept;
+        # in a conflict only the first writer's commands step (two answers to every sample
+        # would step twice per sample and double the traffic every sample)
+        if self._gate.conflict and not self._commanders.from_first_writer:
+            return
         if self._lockstep:
             if self._awaiting:
                 self._advance_lockstep()

@@ -366,7 +366,8 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None, *,
         if node is not None:
             on_exit = getattr(node, 'on_exit', None)
             if on_exit is not None:
-                on_exit()
+                on_exit()  # may fail the exit (a recorder that cannot close its bag)
+            code = code or getattr(node, 'exit_code', None) or 0
             node.destroy_node()
         rclpy.try_shutdown()
     return code

@@ -147,6 +147,13 @@ class CommanderMonitor:
             raise ValueError(f'window must be > 0 [s], got {window!r}')
         self.window = window
         self._streams: list[_Stream] = []
+        self._last_stream: _Stream | None = None
+
+    @property
+    def from_first_writer(self) -> bool:
+        """Whether the last message observed came from the writer active the longest."""
+        return self._last_stream is not None and self._last_stream is min(
+            self._streams, key=lambda s: s.first)
 
     @property
     def writers(self) -> int:
@@ -161,7 +168,9 @@ class CommanderMonitor:
             stream = max(below, key=lambda s: s.sequence)
             stream.sequence, stream.last = sequence, now
         else:
-            self._streams.append(_Stream(sequence, now, now))
+            stream = _Stream(sequence, now, now)
+            self._streams.append(stream)
+        self._last_stream = stream
         return self.conflict
 
     @property
@@ -173,3 +182,4 @@ class CommanderMonitor:
     def clear(self) -> None:
         """Forget every stream (``~/enable``: the user has sorted the commanders out)."""
         self._streams.clear()
+        self._last_stream = None

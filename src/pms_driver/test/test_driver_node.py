@@ -12,8 +12,10 @@ import math
 import control
 import numpy as np
 import pytest
-from diagnostic_msgs.msg import DiagnosticArray
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from std_srvs.srv import SetBool
 
@@ -82,7 +84,8 @@ def test_a_rate_change_steps_the_plant_over_the_new_period(make_driver, ros_node
     listener = Listener(ros_node, answer=lambda k: None if k == held else float(k > held))
     commands = ros_node.node.create_publisher(Float64, interface.VOLTAGE_COMMAND,
                                               interface.COMMAND_QOS)
-    driver = make_driver(**{**LOCKSTEP, 'lockstep_timeout': 60.0})
+    # a second writer answers the held sample: not a second commander for this test
+    driver = make_driver(**{**LOCKSTEP, 'lockstep_timeout': 60.0, 'single_commander': False})
     listener.wait_for(held + 1)
     result, = driver.set_parameters([Parameter('rate_hz', value=250.0)])
     assert result.successful
@@ -151,3 +154,72 @@ def test_bad_start_up_parameters_stop_the_node_with_one_line(ros_node, values, w
     with pytest.raises(StartupError, match=words) as caught:
         DriverNode(context=ros_node.node.context, parameter_overrides=overrides(values))
     assert '\n' not in str(caught.value)
+
+
+ERROR, WARN = DiagnosticStatus.ERROR, DiagnosticStatus.WARN
+
+
+def rclpy_node(probe, name):
+    """Return another node of the probe's context, spun by its executor (a second writer)."""
+    node = rclpy.create_node(name, context=probe.node.context)
+    probe.executor.add_node(node)
+    return node
+
+
+def status(diagnostics):
+    """Return (level, message, values) of the newest driver DiagnosticStatus."""
+    last = diagnostics[-1].status[0]
+    return last.level, last.message, {kv.key: kv.value for kv in last.values}
+
+
+def test_a_second_commander_holds_zero_volts_until_it_stops(make_driver, ros_node):
+    diagnostics = []
+    ros_node.node.create_subscription(DiagnosticArray, '/diagnostics', diagnostics.append, 10)
+    listener = Listener(ros_node, answer=lambda k: 1.0)
+    make_driver(**LOCKSTEP, commander_window=0.05)
+    listener.wait_for(20)
+    second = rclpy_node(ros_node, 'second_commander')
+    publisher = second.create_publisher(Float64, interface.VOLTAGE_COMMAND, interface.COMMAND_QOS)
+    second.create_subscription(JointState, interface.JOINT_STATES,
+                               lambda _msg: publisher.publish(Float64(data=2.0)),
+                               interface.SAMPLE_QOS)
+    ros_node.spin_until(lambda: listener.samples[-1][3] == 0.0, message='0 V in the conflict')
+    ros_node.spin_until(lambda: diagnostics and diagnostics[-1].status[0].level == ERROR,
+                        message='an ERROR diagnostic')
+    level, message, values = status(diagnostics)
+    assert '/second_commander' in message and '/test_probe' in message
+    assert values['commander_conflict'] == 'True'
+    ros_node.executor.remove_node(second)
+    second.destroy_node()  # one commander again: after the window its commands act
+    ros_node.spin_until(lambda: listener.samples[-1][3] == 1.0, message='commands accepted')
+
+
+def test_enable_clears_a_commander_conflict(make_driver, ros_node):
+    listener = Listener(ros_node, answer=lambda k: 1.0)
+    make_driver(**LOCKSTEP, commander_window=60.0)
+    listener.wait_for(20)
+    second = rclpy_node(ros_node, 'second_commander')
+    publisher = second.create_publisher(Float64, interface.VOLTAGE_COMMAND, interface.COMMAND_QOS)
+    ros_node.spin_until(lambda: publisher.get_subscription_count() > 0, message='a match')
+    publisher.publish(Float64(data=2.0))
+    ros_node.spin_until(lambda: listener.samples[-1][3] == 0.0, message='0 V in the conflict')
+    ros_node.executor.remove_node(second)
+    second.destroy_node()
+    client = ros_node.node.create_client(SetBool, '/pms_driver/enable')
+    assert ros_node.call(client, SetBool.Request(data=True)).success
+    ros_node.spin_until(lambda: listener.samples[-1][3] == 1.0, message='commands accepted')
+
+
+def test_single_commander_can_be_turned_off(make_driver, ros_node):
+    listener = Listener(ros_node, answer=lambda k: 1.0)
+    driver = make_driver(**LOCKSTEP, commander_window=60.0)
+    listener.wait_for(20)
+    second = rclpy_node(ros_node, 'second_commander')
+    publisher = second.create_publisher(Float64, interface.VOLTAGE_COMMAND, interface.COMMAND_QOS)
+    ros_node.spin_until(lambda: publisher.get_subscription_count() > 0, message='a match')
+    publisher.publish(Float64(data=2.0))
+    ros_node.spin_until(lambda: listener.samples[-1][3] == 0.0, message='0 V in the conflict')
+    assert driver.set_parameters([Parameter('single_commander', value=False)])[0].successful
+    ros_node.spin_until(lambda: listener.samples[-1][3] == 1.0, message='commands accepted')
+    ros_node.executor.remove_node(second)
+    second.destroy_node()

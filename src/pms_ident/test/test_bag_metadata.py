@@ -189,6 +189,7 @@ def test_unreadable_metadata_is_one_bag_error_naming_the_file(tmp_path, case):
     assert words in str(error.value) and '\n' not in str(error.value)
 
 
+@pytest.mark.system  # runs the installed executable / a child process
 @pytest.mark.parametrize('executable', ['bag-info', 'identify'])
 @pytest.mark.parametrize('case', list(UNREADABLE_METADATA), ids=list(UNREADABLE_METADATA))
 def test_the_command_line_tools_print_one_line_and_exit_1(tmp_path, executable, case):

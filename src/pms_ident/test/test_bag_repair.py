@@ -126,6 +126,7 @@ def test_an_existing_backup_is_never_overwritten(tmp_path, capsys):
     assert mcap.stat().st_size == 15_000
 
 
+@pytest.mark.system  # runs the installed executable / a child process
 def test_console_entry_point_exit_codes(tmp_path):
     mcap = _cut_copy(REC_JS, tmp_path / 'cli', 21_000)
     runs = [subprocess.run([sys.executable, '-m', 'pms_ident.bag_repair', *args],

@@ -330,6 +330,7 @@ def _chunk_ends(mcap):
     return [c.chunk_start_offset + c.chunk_length + c.message_index_length for c in chunks]
 
 
+@pytest.mark.system  # runs the installed executable / a child process
 @pytest.mark.parametrize('room', [5000, 10], ids=['summary-fits', 'last-chunk-dropped'])
 def test_a_refused_write_closes_what_is_on_disk_into_a_complete_bag(tmp_path, room):
     chunk_size = 4096

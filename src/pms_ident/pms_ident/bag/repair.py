@@ -89,7 +89,7 @@ def repair_bag(path: str | os.PathLike, *,
     Examples
     --------
     >>> result = repair_bag('recordings/killed')                   # doctest: +SKIP
-    >>> result.info.message_count, [p.name for p in result.backups]
+    >>> result.info.message_count, [p.name for p in result.backups]  # doctest: +SKIP
     (9825, ['killed_0.mcap.orig', 'metadata.yaml.orig'])
     """
     path = Path(path)

@@ -52,7 +52,7 @@ def speed_from_position(*, t: np.ndarray, position: np.ndarray) -> np.ndarray:
     Examples
     --------
     >>> speed_from_position(t=np.array([0.0, 1.0, 3.0]), position=np.array([0.0, 1.0, 9.0]))
-    array([1., 3., 4.])
+    array([1., 2., 4.])
     """
     t = np.asarray(t, dtype=float)
     position = np.asarray(position, dtype=float)
