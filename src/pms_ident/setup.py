@@ -28,7 +28,7 @@ setup(
             'identifier = pms_ident.identifier_node:main',
             'bag-info = pms_ident.bag_info:main',
             'identify = pms_ident.identify_cli:main',
-            'lab = pms_ident.lab:main',
+            'lab = pms_ident.lab.main:main',
         ],
     },
 )

@@ -21,7 +21,7 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'model = pms_sim.model_report:main',
+            'model = pms_sim.model_cli:main',
         ],
     },
 )

@@ -2,7 +2,12 @@
 
 What ``ros2 run PKG EXE --ros-args ...`` does, for machines without the ros2 CLI: find
 ``<prefix>/lib/PKG/EXE`` through the ament index, run it, and stop it with SIGINT, then
-SIGKILL after a timeout. Used by the lab orchestration and by the system tests.
+SIGKILL after a timeout. Used by the lab orchestration (pms_ident.lab) and by the system
+tests of every package (the root conftest.py and test/).
+
+It stays in pms_driver, the package every other one already depends on: the driver's own
+system tests start processes with it and must not depend on pms_ident; it has no ROS
+dependency of its own (only the ament index).
 """
 
 from __future__ import annotations

@@ -8,7 +8,7 @@ import pytest
 from pms_sim import model
 from pms_sim.first_order import FirstOrderModel, load_model, save_model
 from pms_sim.errors import ModelFileError, ParameterError
-from pms_sim.model_report import main, modelling_answers
+from pms_sim.model_cli import main, modelling_answers
 from pms_sim.parameters import MotorParameters
 
 

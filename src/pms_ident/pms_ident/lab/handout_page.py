@@ -1,4 +1,7 @@
-"""The lab report's sections Q1–Q18 from the lab run's results (ROS-free)."""
+"""The lab report: the handout's sections Q1–Q18 laid out from the analysis (ROS-free).
+
+Formatting only: every number comes computed from :mod:`pms_ident.lab.analysis`.
+"""
 
 from __future__ import annotations
 
@@ -6,26 +9,23 @@ import math
 from pathlib import Path
 from typing import Any
 
-from pms_ident.excitation import load_program
-from pms_ident.lab_runtime import LabOptions
-from pms_ident.lab_stages import POSITION_STEP, VELOCITY_SINE, VELOCITY_STEP, \
-    closed_loop_comparison
-from pms_ident.report import Report
+from matplotlib.figure import Figure
+
+from pms_ident.lab.experiments import POSITION_STEP, VELOCITY_SINE, VELOCITY_STEP
+from pms_ident.lab.html_page import HtmlPage
+from pms_ident.lab.options import LabOptions
 from pms_sim.first_order import RPM_PER_RAD_PER_S
 
-__all__ = ['write_report']
+__all__ = ['write_handout_page']
 
 KW = RPM_PER_RAD_PER_S
 
 
 def _plot_comparison(entry: dict[str, Any], path: Path, *, title: str) -> Path:
     """Rig vs simulation: output on top, plant input below."""
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-
     scale, unit = (KW, 'rpm') if entry['loop'] == 'velocity' else (180 / math.pi, 'deg')
-    fig, (top, bottom) = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
+    fig = Figure(figsize=(8, 5.5))
+    top, bottom = fig.subplots(2, 1, sharex=True)
     t = entry['t'] * 1e3
     top.plot(t, entry['setpoint'] * scale, 'k:', label='setpoint')
     top.plot(t, entry['rig'] * scale, label='rig (driver, bag)')
@@ -44,7 +44,6 @@ def _plot_comparison(entry: dict[str, Any], path: Path, *, title: str) -> Path:
     bottom.legend(loc='best')
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=100, bbox_inches='tight')
-    plt.close(fig)
     return path
 
 
@@ -58,16 +57,15 @@ METRIC_HEADER = ['', 'rise 10-90 % [ms]', 'settling 2 % [ms]', 'overshoot [%]',
                  'undershoot [%]', 'final value', 'steady-state error [%]', 'peak |u| [V]']
 
 
-def write_report(options: LabOptions, *, answers: dict, open_loop: dict, identification,
-                 agreement: dict, design, runs: dict[str, Path]) -> Path:
+def write_handout_page(options: LabOptions, *, answers: dict, open_loop: dict, steps,
+                       identification, agreement: dict, design, design_numbers: dict,
+                       comparison: dict[str, Any]) -> Path:
     """Write ``index.html`` and ``results.json`` into the output directory."""
     out = options.output
     figures = out / 'figures'
-    report = Report(title='MEM01 DC-motor servomechanism: lab report', directory=out)
+    report = HtmlPage(title='MEM01 DC-motor servomechanism: lab report', directory=out)
     rig = (f'the virtual PMS (preset {options.preset}, lockstep)' if options.lockstep
            else f'the {options.backend} backend ({options.serial_port}, realtime)')
-    comparison = closed_loop_comparison(design=design, runs=runs)
-    design_numbers = design.to_dict()
 
     # ---- Q1-Q4 --------------------------------------------------------------------------
     report.section('Q1', 'state-space model', results={
@@ -123,7 +121,6 @@ def write_report(options: LabOptions, *, answers: dict, open_loop: dict, identif
         'node_vs_offline_relative_difference': agreement}
     report.section('Q5', 'open-loop steps: k = y_ss / A and tau from the log slope',
                    results=ident_results)
-    steps = load_program(open_loop['program']).step
     amplitudes = ', '.join(f'{amplitude:g}' for amplitude in steps.amplitudes)
     report.text(f'The experiment node ran steps of {amplitudes} V'
                 f'{" (and their negatives)" if steps.both_signs else ""} on {rig}; the '

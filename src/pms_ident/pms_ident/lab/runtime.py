@@ -1,4 +1,4 @@
-"""Process plumbing of the lab run: options, stages of processes, progress, a monitor node.
+"""Process plumbing of the lab run: stages of processes, progress, a monitor node.
 
 See :mod:`pms_ident.lab` for what the lab does.
 """
@@ -12,65 +12,18 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Iterator
 
-import yaml
+from diagnostic_msgs.msg import DiagnosticArray
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
 
+from pms_driver import interface
+from pms_driver.node_tools import call_service
 from pms_driver.processes import NodeProcess, ros_arguments
+from pms_ident.lab.options import LabError, LabOptions
 
-__all__ = ['LabError', 'LabOptions', 'Progress', 'Monitor', 'Stage', 'stage', 'wait_for_exit',
-           'write_yaml']
-
-
-class LabError(Exception):
-    """The lab cannot go on (a node failed): one line for the user."""
-
-
-class LabOptions:
-    """What to run the lab on.
-
-    Parameters
-    ----------
-    output : path
-        Report directory (``index.html``, ``results.json``, bags, models, gains).
-    backend : str
-        Driver backend: 'sim' (lockstep) or 'serial' (realtime, e.g. against the emulator).
-    preset : str
-        Simulator preset for 'sim'.
-    rate_hz : float
-        Sample rate [Hz].
-    quick : bool
-        A shorter program (fewer sweep frequencies, shorter holds) for CI.
-    serial_port : str
-        Device of the serial bridge (backend 'serial').
-    """
-
-    def __init__(self, *, output: str | Path, backend: str = 'sim',
-                 preset: str = 'virtual_pms', rate_hz: float = 1000.0, quick: bool = False,
-                 serial_port: str = '', seed: int = 1) -> None:
-        self.output = Path(output)
-        self.backend = backend
-        self.preset = preset
-        self.rate_hz = rate_hz
-        self.quick = quick
-        self.serial_port = serial_port
-        self.seed = seed
-
-    @property
-    def lockstep(self) -> bool:
-        """Simulation runs in lockstep; hardware in real time."""
-        return self.backend == 'sim'
-
-    def driver_parameters(self, *, subscribers: int) -> dict[str, Any]:
-        """The driver's parameters for a stage with ``subscribers`` joint_states readers."""
-        params: dict[str, Any] = {'backend': self.backend, 'rate_hz': float(self.rate_hz),
-                                  'command_timeout': 0.1}
-        if self.lockstep:
-            params.update(time_mode='lockstep', preset=self.preset, seed=self.seed,
-                          lockstep_subscribers=subscribers, lockstep_timeout=2.0)
-        else:
-            params['time_mode'] = 'realtime'
-        if self.backend == 'serial':
-            params['serial.port'] = self.serial_port
-        return params
+__all__ = ['Progress', 'Monitor', 'Stage', 'stage', 'wait_for_exit']
 
 
 class Progress:
@@ -110,13 +63,6 @@ class Monitor:
     """The lab's own rclpy node: follows joint_states for progress and calls services."""
 
     def __init__(self, domain: int) -> None:
-        import rclpy
-        from diagnostic_msgs.msg import DiagnosticArray
-        from rclpy.executors import SingleThreadedExecutor
-        from sensor_msgs.msg import JointState
-
-        from pms_driver import interface
-
         self._driver_status = interface.DIAGNOSTIC_NAME
         self.context = rclpy.context.Context()
         rclpy.init(context=self.context, domain_id=domain)
@@ -188,9 +134,6 @@ class Monitor:
 
     def call_trigger(self, service: str, *, timeout: float = 60.0) -> tuple[bool, str]:
         """Call a std_srvs/Trigger service; return (success, message)."""
-        from std_srvs.srv import Trigger
-
-        from pms_driver.node_tools import call_service
         client = self.node.create_client(Trigger, service)
         try:
             response = call_service(self.executor, client, Trigger.Request(), timeout=timeout)
@@ -304,10 +247,3 @@ def wait_for_exit(process: NodeProcess, current: Stage, monitor: Monitor,
     if process.poll() != 0:
         current.check_alive()
         raise LabError(f'{process.name} failed with exit code {process.poll()}')
-
-
-def write_yaml(path: Path, data: Any) -> Path:
-    """Write ``data`` as YAML and return the path."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(yaml.safe_dump(data, sort_keys=False))
-    return path

@@ -1,7 +1,7 @@
-"""The lab report: one self-contained HTML page (images embedded) and results.json (ROS-free).
+"""A self-contained HTML page (images embedded) and its results.json (ROS-free).
 
-The lab runner fills a :class:`Report` with one section per handout question; every
-number shown is also stored under the section's key in ``results.json``.
+The lab fills an :class:`HtmlPage` with one section per handout question; every number
+shown is also stored under the section's key in ``results.json``.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import math
 from pathlib import Path
 from typing import Any, Sequence
 
-__all__ = ['Report', 'fmt']
+__all__ = ['HtmlPage', 'fmt']
 
 #: After load, the page marks <body> with how many images it has and how many decoded
 #: (data-images, data-images-decoded): tools/screenshot_report.sh reads them.
@@ -49,7 +49,7 @@ def fmt(value: Any, digits: int = 4) -> str:
     return str(value)
 
 
-class Report:
+class HtmlPage:
     """Sections of HTML plus the numbers behind them.
 
     Parameters
