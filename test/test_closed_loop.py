@@ -26,7 +26,7 @@ import yaml
 from std_msgs.msg import Float64, Float64MultiArray
 
 from pms_controllers.controller_node import STATE_FIELDS
-from pms_controllers.design import FirstOrderPlant, measured_step_metrics, simulate_discrete
+from pms_controllers.simulation import FirstOrderPlant, measured_step_metrics, simulate_discrete
 from pms_controllers.pid import PidGains
 from pms_driver import interface
 from pms_driver.processes import executable_path

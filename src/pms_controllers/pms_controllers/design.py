@@ -17,129 +17,32 @@ python-control.
   damping of the wanted overshoot; then the tachometer gain Kd (u = Kp (r - theta) - Kd w)
   that reaches a smaller overshoot at the same rise time.
 
-:func:`design_controllers` runs all three, :func:`write_design` writes the ROS parameter
-files, figures, the metrics table and a YAML file of every number.
+:func:`design_controllers` runs all three. The loops' simulation and step metrics are in
+:mod:`pms_controllers.simulation`; :func:`pms_controllers.design_output.write_design`
+writes the ROS parameter files, figures, the metrics table and a YAML file of every number.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-from pathlib import Path
-import textwrap
-from typing import Any, Callable, Optional, Sequence
+from typing import Sequence
 
 import control
 import numpy as np
-from numpy.typing import ArrayLike
 from scipy.optimize import brentq
-import yaml
 
 from pms_controllers.errors import DesignError
-from pms_controllers.pid import Pid, PidGains
+from pms_controllers.pid import PidGains
+from pms_controllers.simulation import check_delay, closed_loop, FirstOrderPlant, \
+    LoopResponse, simulate_discrete, simulate_linear, step_metrics, StepMetrics, time_grid
 from pms_sim.first_order import FirstOrderModel, RPM_PER_RAD_PER_S
 
 __all__ = [
-    'LOOPS', 'PARAMETER_NAMES', 'StepMetrics', 'LoopResponse', 'FirstOrderPlant', 'PCase',
-    'VelocityPDesign', 'VelocityPiDesign', 'PositionDesign', 'Design', 'overshoot_damping',
-    'closed_loop', 'step_metrics', 'measured_step_metrics', 'simulate_linear',
-    'simulate_discrete', 'design_velocity_p', 'design_velocity_pi', 'design_position',
-    'design_controllers', 'parameter_file', 'parameter_text', 'metrics_table', 'write_figures',
-    'write_design',
+    'PCase', 'VelocityPDesign', 'VelocityPiDesign', 'PositionDesign', 'Design',
+    'overshoot_damping', 'design_velocity_p', 'design_velocity_pi', 'design_position',
+    'design_controllers',
 ]
-
-#: The two loops: 'velocity' (y = tachometer speed [rad/s]) and 'position' (y = encoder
-#: angle [rad], derivative from the tachometer speed).
-LOOPS = ('velocity', 'position')
-
-#: The parameters written to the ROS parameter files (all doubles except the strategy).
-PARAMETER_NAMES = ('p', 'i', 'd', 'setpoint_weight', 'u_clamp_min', 'u_clamp_max',
-                   'antiwindup_strategy', 'tracking_time_constant')
-
-#: Points of the time grids for step metrics (rise-time resolution horizon / 20000).
-_GRID_POINTS = 20001
-
-
-@dataclasses.dataclass(frozen=True)
-class StepMetrics:
-    """Step-response metrics from ``control.step_info`` (2 % settling, 10-90 % rise).
-
-    Parameters
-    ----------
-    rise_time, settling_time, peak_time : float
-        [s]; nan when not reached.
-    overshoot, undershoot : float
-        [% of the final value].
-    peak, steady_state : float
-        [unit of the output per unit of the step].
-    peak_voltage : float
-        Largest |u| per unit step [V per unit], nan when not known.
-    """
-
-    rise_time: float
-    settling_time: float
-    overshoot: float
-    undershoot: float
-    peak: float
-    peak_time: float
-    steady_state: float
-    peak_voltage: float = math.nan
-
-    def as_dict(self) -> dict[str, float]:
-        """Return the metrics as plain floats."""
-        return {key: float(value) for key, value in dataclasses.asdict(self).items()}
-
-
-@dataclasses.dataclass(frozen=True)
-class LoopResponse:
-    """A simulated loop response on a time grid.
-
-    Parameters
-    ----------
-    t : numpy.ndarray
-        Time [s].
-    setpoint, output : numpy.ndarray
-        r and y [rad/s for the velocity loop, rad for the position loop].
-    voltage : numpy.ndarray
-        Plant input u [V] (held over [t[k], t[k+1]) in a discrete simulation).
-    """
-
-    t: np.ndarray
-    setpoint: np.ndarray
-    output: np.ndarray
-    voltage: np.ndarray
-
-
-class FirstOrderPlant:
-    """Exact zero-order-hold simulation of G(s) = k / (tau s + 1) with the angle.
-
-    A plant step function for :func:`simulate_discrete`: ``plant(voltage, dt)`` holds the
-    voltage for dt and returns (angle [rad], speed [rad/s]) at the end. The model's dead
-    time is not simulated (pass the pms_sim simulator for rig effects).
-
-    Parameters
-    ----------
-    model : FirstOrderModel
-        k [rad/s per V], tau [s].
-    position, velocity : float
-        Initial angle [rad] and speed [rad/s].
-    """
-
-    def __init__(self, model: FirstOrderModel, *, position: float = 0.0,
-                 velocity: float = 0.0) -> None:
-        self._system = control.ss([[0.0, 1.0], [0.0, -1.0 / model.tau]],
-                                  [[0.0], [model.k / model.tau]], np.eye(2), np.zeros((2, 1)))
-        self._discrete: dict[float, tuple[np.ndarray, np.ndarray]] = {}
-        self._x = np.array([position, velocity], dtype=float)
-
-    def __call__(self, voltage: float, dt: float) -> tuple[float, float]:
-        """Hold ``voltage`` [V] for ``dt`` [s]; return (angle [rad], speed [rad/s])."""
-        if dt not in self._discrete:
-            sampled = control.c2d(self._system, dt, method='zoh')
-            self._discrete[dt] = (np.asarray(sampled.A), np.asarray(sampled.B)[:, 0])
-        a, b = self._discrete[dt]
-        self._x = a @ self._x + b * voltage
-        return float(self._x[0]), float(self._x[1])
 
 
 def overshoot_damping(overshoot: float) -> float:
@@ -150,223 +53,6 @@ def overshoot_damping(overshoot: float) -> float:
         return 1.0
     log = math.log(overshoot / 100.0)
     return -log / math.sqrt(math.pi ** 2 + log ** 2)
-
-
-def closed_loop(*, model: FirstOrderModel, gains: PidGains, loop: str = 'velocity',
-                dead_time: float = 0.0):
-    """Return the linear closed loop (no clamp) from r to [y, u] as a StateSpace.
-
-    The controller is :class:`~pms_controllers.pid.Pid`'s law in continuous time:
-    u = ff r + p (b r - y) + (i / s) (r - y) + d D. In the velocity loop D is the
-    derivative of c r - w through 1 / (Tf s + 1) (d > 0 needs Tf > 0 to be proper); in
-    the position loop D = c s r / (Tf s + 1) - w / (Tf s + 1) with the tachometer speed w.
-
-    Parameters
-    ----------
-    model : FirstOrderModel
-        The plant.
-    gains : PidGains
-        Controller gains (validated here).
-    loop : {'velocity', 'position'}
-        Which measurement is fed back.
-    dead_time : float
-        Dead time before the plant [s], as a third-order Pade approximant (for simulating a
-        rig's loop; the designs' own step responses are of the delay-free loop).
-
-    Returns
-    -------
-    control.StateSpace
-        Input 'r', outputs 'y' [rad/s or rad] and 'u' [V].
-    """
-    gains.validate()
-    if loop not in LOOPS:
-        raise DesignError(f"loop must be 'velocity' or 'position', got {loop!r}")
-    filter_tc = gains.derivative_filter_time_constant
-    if gains.d > 0.0 and filter_tc == 0.0 and (
-            loop == 'velocity' or gains.derivative_setpoint_weight > 0.0):
-        raise DesignError('a linear model of this D term needs '
-                          'derivative_filter_time_constant > 0 (a pure derivative)')
-    _check_delay(dead_time, 'dead_time')
-    y = 'w' if loop == 'velocity' else 'theta'
-    plant = model.transfer_function()
-    if dead_time > 0.0:
-        plant = plant * control.tf(*control.pade(dead_time, 3))
-    blocks = [control.tf(plant, inputs='u', outputs='w', name='plant'),
-              control.ss([], [], [], [[gains.p * gains.setpoint_weight
-                                       + gains.feedforward_gain, -gains.p]],
-                         inputs=['r', y], outputs='up', name='proportional')]
-    terms = ['up']
-    if loop == 'position':
-        blocks.append(control.tf([1.0], [1.0, 0.0], inputs='w', outputs='theta',
-                                 name='encoder'))
-    if gains.i > 0.0:
-        blocks += [control.summing_junction(inputs=['r', '-' + y], output='e', name='error'),
-                   control.tf([gains.i], [1.0, 0.0], inputs='e', outputs='ui',
-                              name='integral')]
-        terms.append('ui')
-    if gains.d > 0.0:
-        measured = [1.0, 0.0] if loop == 'velocity' else [1.0]
-        blocks.append(control.tf([-gains.d * value for value in measured],
-                                 [filter_tc, 1.0], inputs='w', outputs='ud', name='rate'))
-        terms.append('ud')
-        if gains.derivative_setpoint_weight > 0.0:
-            blocks.append(control.tf([gains.d * gains.derivative_setpoint_weight, 0.0],
-                                     [filter_tc, 1.0], inputs='r', outputs='udr',
-                                     name='setpoint_rate'))
-            terms.append('udr')
-    blocks.append(control.summing_junction(inputs=terms, output='u', name='sum'))
-    return control.interconnect(blocks, inplist=['r'], inputs=['r'], outlist=[y, 'u'],
-                                outputs=['y', 'u'])
-
-
-def _time_grid(system, *, periods: float = 12.0) -> np.ndarray:
-    """Return a grid over ``periods`` of the slowest stable pole of ``system``."""
-    poles = np.asarray(system.poles())
-    decay = -poles.real[poles.real < 0.0]
-    if decay.size == 0 or np.any(poles.real >= 0.0):
-        raise DesignError(f'the loop is not stable: poles {np.round(poles, 3)}')
-    return np.linspace(0.0, periods / decay.min(), _GRID_POINTS)
-
-
-def step_metrics(*, system, t: Optional[ArrayLike] = None) -> StepMetrics:
-    """Return the unit-step metrics of a stable SISO system or of a closed loop r -> [y, u].
-
-    Parameters
-    ----------
-    system : control.LTI
-        One output, or the two outputs [y, u] of :func:`closed_loop` (u gives
-        ``peak_voltage``).
-    t : array_like, optional
-        Evenly spaced time grid [s]; default 12 time constants of the slowest pole.
-    """
-    grid = _time_grid(system) if t is None else np.asarray(t, dtype=float)
-    outputs = control.step_response(system, timepts=grid, squeeze=False).outputs
-    info = control.step_info(outputs[0, 0], timepts=grid,
-                             final_output=control.dcgain(system[0, 0]),
-                             SettlingTimeThreshold=0.02, RiseTimeLimits=(0.1, 0.9))
-    peak_voltage = float(np.max(np.abs(outputs[1, 0]))) if system.noutputs > 1 else math.nan
-    return StepMetrics(
-        rise_time=info['RiseTime'], settling_time=info['SettlingTime'],
-        overshoot=info['Overshoot'], undershoot=info['Undershoot'], peak=info['Peak'],
-        peak_time=info['PeakTime'], steady_state=info['SteadyStateValue'],
-        peak_voltage=peak_voltage)
-
-
-def measured_step_metrics(t: ArrayLike, y: ArrayLike, *, initial: float = 0.0,
-                          window: float = 0.0, final_window: float = 0.1) -> dict[str, float]:
-    """Return step metrics (python-control ``step_info``) of a measured (noisy) step response.
-
-    Noise handling: the final value is the mean of the raw samples over the last
-    ``final_window`` [s], and the 2 % settling band and the overshoot are taken against
-    it; before ``step_info`` the samples are smoothed by a centred moving average of
-    ``window`` [s] (one tachometer ripple period removes the ripple and divides the white
-    noise by the square root of the window length; 0 = no smoothing).
-
-    Parameters
-    ----------
-    t : array_like
-        Sample times [s]; the step is at ``t[0]``, samples evenly spaced.
-    y : array_like
-        Measured output [unit of the loop].
-    initial : float
-        Output before the step [unit of the loop].
-    window : float
-        Moving-average length [s] (rounded to an odd number of samples).
-    final_window : float
-        Span at the end of the record that defines the final value [s].
-
-    Returns
-    -------
-    dict
-        ``step_info``'s keys: RiseTime (10-90 %), SettlingTime (2 %) [s], Overshoot,
-        Undershoot [%], Peak, PeakTime, SteadyStateValue (relative to ``initial``) ...
-    """
-    t = np.asarray(t, dtype=float) - t[0]
-    y = np.asarray(y, dtype=float) - initial
-    dt = float(np.median(np.diff(t)))  # realtime stamps jitter
-    final = float(np.mean(y[t >= t[-1] - final_window]))
-    half = int(round(window / dt)) // 2
-    if half > 0:
-        y = np.convolve(y, np.ones(2 * half + 1) / (2 * half + 1), mode='valid')
-        t = t[half:len(t) - half]
-    return control.step_info(y, timepts=t, yfinal=final, SettlingTimeThreshold=0.02,
-                             RiseTimeLimits=(0.1, 0.9))
-
-
-def simulate_linear(*, model: FirstOrderModel, gains: PidGains, loop: str,
-                    t: ArrayLike, setpoint: ArrayLike, dead_time: float = 0.0) -> LoopResponse:
-    """Simulate the linear closed loop (no clamp) for any setpoint signal.
-
-    For comparing simulation with a rig run: pass the run's evenly spaced sample times
-    and setpoint (step, sinusoid, ...).
-
-    Parameters
-    ----------
-    model : FirstOrderModel
-        The plant.
-    gains : PidGains
-        Controller gains.
-    loop : {'velocity', 'position'}
-        The loop.
-    t : array_like
-        Evenly spaced times [s].
-    setpoint : array_like
-        r at those times [rad/s or rad].
-    dead_time : float
-        Dead time of the loop [s] (see :func:`closed_loop`).
-    """
-    times = np.asarray(t, dtype=float)
-    reference = np.broadcast_to(np.asarray(setpoint, dtype=float), times.shape)
-    system = closed_loop(model=model, gains=gains, loop=loop, dead_time=dead_time)
-    response = control.forced_response(system, timepts=times, inputs=reference)
-    return LoopResponse(t=times, setpoint=np.array(reference), output=response.outputs[0],
-                        voltage=response.outputs[1])
-
-
-def simulate_discrete(*, gains: PidGains, plant: Callable[[float, float], tuple[float, float]],
-                      setpoint: ArrayLike, sample_time: float, loop: str = 'velocity',
-                      initial: tuple[float, float] = (0.0, 0.0)) -> LoopResponse:
-    """Run :class:`~pms_controllers.pid.Pid` (clamp, anti-windup) against a plant step function.
-
-    Each sample: measure, ``u = pid.step(...)``, then ``plant(u, sample_time)`` holds u
-    over the interval (no computation delay).
-
-    Parameters
-    ----------
-    gains : PidGains
-        Controller gains and limits.
-    plant : callable
-        ``plant(voltage [V], dt [s]) -> (angle [rad], speed [rad/s])`` at the end of dt,
-        e.g. :class:`FirstOrderPlant`.
-    setpoint : array_like
-        r for each sample [rad/s or rad]; its length sets the number of samples.
-    sample_time : float
-        Controller period [s].
-    loop : {'velocity', 'position'}
-        'velocity' feeds back the speed; 'position' the angle, with the speed as
-        ``measurement_rate`` (the handout's tachometer feedback).
-    initial : tuple of float
-        (angle [rad], speed [rad/s]) at t = 0.
-    """
-    if loop not in LOOPS:
-        raise DesignError(f"loop must be 'velocity' or 'position', got {loop!r}")
-    if not sample_time > 0.0:
-        raise DesignError(f'sample_time must be > 0 [s], got {sample_time!r}')
-    reference = np.asarray(setpoint, dtype=float).ravel()
-    pid = Pid(gains)
-    output = np.empty_like(reference)
-    voltage = np.empty_like(reference)
-    position, velocity = initial
-    for k, r in enumerate(reference):
-        if loop == 'velocity':
-            output[k] = velocity
-            voltage[k] = pid.step(r, velocity, sample_time)
-        else:
-            output[k] = position
-            voltage[k] = pid.step(r, position, sample_time, measurement_rate=velocity)
-        position, velocity = plant(voltage[k], sample_time)
-    return LoopResponse(t=np.arange(reference.size) * sample_time, setpoint=reference,
-                        output=output, voltage=voltage)
 
 
 def _margins(loop_gain, delay: float) -> dict[str, float]:
@@ -579,7 +265,8 @@ class PositionDesign:
 
 @dataclasses.dataclass(frozen=True)
 class Design:
-    """All designs for one model; :meth:`to_dict` gives every number.
+    """All designs for one model (:func:`pms_controllers.design_output.design_numbers` gives
+    every number).
 
     Parameters
     ----------
@@ -600,60 +287,6 @@ class Design:
     velocity_p: VelocityPDesign
     velocity_pi: VelocityPiDesign
     position: PositionDesign
-
-    def to_dict(self) -> dict[str, Any]:
-        """Return every design number as plain Python values (SI units, lab units noted)."""
-        vp, pi, pos = self.velocity_p, self.velocity_pi, self.position
-        return {
-            'model': {'k': self.model.k, 'k_rpm_per_volt': self.model.k_rpm_per_volt,
-                      'tau': self.model.tau, 'delay': self.model.delay,
-                      'method': self.model.method},
-            'velocity_open_loop': self.open_loop.as_dict(),
-            'velocity_p': {
-                'setpoint': vp.setpoint, 'setpoint_rpm': vp.setpoint * RPM_PER_RAD_PER_S,
-                'sample_time': vp.sample_time, 'u_clamp': list(vp.u_clamp),
-                'stability_limit': vp.stability_limit,
-                'stability_limit_rpm': vp.stability_limit / RPM_PER_RAD_PER_S,
-                'cases': [{'kp_rpm': case.kp_rpm, 'kp': case.kp,
-                           'closed_loop_pole': -(1.0 + case.kp * self.model.k) / self.model.tau,
-                           'steady_state_error': case.steady_state_error,
-                           'discrete_pole': case.discrete_pole,
-                           'final_error': case.final_error,
-                           'saturated_fraction': case.saturated_fraction,
-                           'linear': case.linear.as_dict()} for case in vp.cases]},
-            'velocity_pi': {
-                **parameter_file(gains=pi.gains)['/**']['ros__parameters'],
-                'natural_frequency': pi.natural_frequency, 'zero': pi.zero,
-                'poles': _complex_list(pi.poles),
-                'max_overshoot': pi.max_overshoot, 'max_settling_time': pi.max_settling_time,
-                'meets_spec': pi.meets_spec, **pi.margins, 'speed_ratio': pi.speed_ratio,
-                'requested_speed_ratio': pi.requested_speed_ratio, 'dead_time': pi.dead_time,
-                'min_phase_margin': pi.min_phase_margin,
-                'linear_step_limit': pi.linear_step_limit,
-                'linear_step_limit_rpm': pi.linear_step_limit * RPM_PER_RAD_PER_S,
-                'metrics': {key: value.as_dict() for key, value in pi.metrics.items()},
-                'undershoot': pi.undershoot},
-            'position_p': {
-                'design_tau': pos.model.tau, 'dead_time': pos.dead_time,
-                'overshoot_target': pos.overshoot, 'damping': pos.damping,
-                'p': pos.p_gains.p, 'poles': _complex_list(pos.p_poles), **pos.p_margins,
-                'metrics': pos.p_metrics.as_dict()},
-            'position_tachometer': {
-                'overshoot_target': pos.tachometer_overshoot,
-                'damping': pos.tachometer_damping, 'p': pos.tachometer_gains.p,
-                'd': pos.tachometer_gains.d, 'poles': _complex_list(pos.tachometer_poles),
-                **pos.tachometer_margins, 'metrics': pos.tachometer_metrics.as_dict(),
-                'time_step': pos.time_step},
-        }
-
-
-def _complex_list(values: np.ndarray) -> list[list[float]]:
-    return [[float(value.real), float(value.imag)] for value in np.asarray(values, complex)]
-
-
-def _check_delay(value: float, name: str = 'loop_delay') -> None:
-    if not (math.isfinite(value) and value >= 0.0):
-        raise DesignError(f'{name} must be finite and >= 0 [s], got {value!r}')
 
 
 def _check_model(model: FirstOrderModel) -> None:
@@ -776,7 +409,7 @@ def design_velocity_pi(*, model: FirstOrderModel, speed_ratio: float = 2.0,
     _check_model(model)
     if not speed_ratio >= 0.5:
         raise DesignError(f'speed_ratio must be >= 0.5 (p >= 0), got {speed_ratio!r}')
-    _check_delay(loop_delay)
+    check_delay(loop_delay)
     if not 0.0 < min_phase_margin < 90.0:
         raise DesignError(f'min_phase_margin must be in (0, 90) deg, got {min_phase_margin!r}')
     dead_time = model.delay + loop_delay
@@ -900,7 +533,7 @@ def design_position(*, model: FirstOrderModel, overshoot: float = 10.0,
         computation delay [s].
     """
     _check_model(model)
-    _check_delay(loop_delay)
+    check_delay(loop_delay)
     if not tachometer_overshoot < overshoot:
         raise DesignError(f'tachometer_overshoot ({tachometer_overshoot!r} %) must be below '
                           f'overshoot ({overshoot!r} %)')
@@ -917,7 +550,7 @@ def design_position(*, model: FirstOrderModel, overshoot: float = 10.0,
                     antiwindup_strategy='back_calculation')
     p_gains = dataclasses.replace(base, p=_damping_gain(plant * encoder, zeta))
     p_loop = closed_loop(model=model, gains=p_gains, loop='position')
-    grid = _time_grid(p_loop)
+    grid = time_grid(p_loop)
     p_metrics = step_metrics(system=p_loop, t=grid)
 
     def tachometer_gains(kd: float) -> PidGains:
@@ -1000,257 +633,3 @@ def design_controllers(*, model: FirstOrderModel, setpoint: float = 1000.0 / RPM
         position=design_position(model=model, overshoot=position_overshoot,
                                  tachometer_overshoot=tachometer_overshoot,
                                  loop_delay=loop_delay))
-
-
-def parameter_file(*, gains: PidGains) -> dict[str, Any]:
-    """Return the ROS 2 parameter-file mapping ``{'/**': {'ros__parameters': {...}}}``.
-
-    Doubles are Python floats (YAML ``1.0``, never ``1``, which a double parameter
-    refuses); the strategy is a string.
-    """
-    gains.validate()
-    values: dict[str, Any] = {}
-    for name in PARAMETER_NAMES:
-        value = getattr(gains, name)
-        values[name] = value if isinstance(value, str) else float(value)
-    return {'/**': {'ros__parameters': values}}
-
-
-#: Units of the parameters in each loop, for the comments of the parameter files.
-_UNITS = {
-    'velocity': {'p': 'V per rad/s', 'i': 'V per rad', 'd': 'V per rad/s^2'},
-    'position': {'p': 'V per rad', 'i': 'V per rad s', 'd': 'V per rad/s (tachometer)'},
-}
-_COMMON_UNITS = {'setpoint_weight': 'b, 0..1', 'u_clamp_min': 'V', 'u_clamp_max': 'V',
-                 'antiwindup_strategy': 'back_calculation | conditional_integration | none',
-                 'tracking_time_constant': 's, 0 = sqrt(d/i), else p/i'}
-
-
-def parameter_text(*, gains: PidGains, loop: str, comment: str) -> str:
-    """Return a ROS 2 parameter file for ``gains`` with a unit comment on every parameter.
-
-    Parameters
-    ----------
-    gains : PidGains
-        The gains (validated).
-    loop : {'velocity', 'position'}
-        Chooses the units in the comments.
-    comment : str
-        First-line comment (what the gains are, where they come from).
-    """
-    if loop not in LOOPS:
-        raise DesignError(f"loop must be 'velocity' or 'position', got {loop!r}")
-    units = {**_UNITS[loop], **_COMMON_UNITS}
-    lines = textwrap.wrap(comment, width=97, initial_indent='# ', subsequent_indent='# ')
-    for line in yaml.safe_dump(parameter_file(gains=gains), sort_keys=False).splitlines():
-        name = line.strip().split(':')[0]
-        lines.append(f'{line}  # [{units[name]}]' if name in units else line)
-    return '\n'.join(lines) + '\n'
-
-
-def metrics_table(design: Design) -> str:
-    """Return the step-metrics table (one row per loop and case) as text."""
-    header = (f'{"loop / case":34s} {"p":>10s} {"i":>9s} {"d":>9s} {"b":>6s} {"OS %":>7s} '
-              f'{"Tr [s]":>9s} {"Ts [s]":>9s} {"US %":>6s} {"e_ss %":>7s}')
-    rows = [header, '-' * len(header)]
-
-    def row(name: str, gains: Optional[PidGains], metrics: StepMetrics,
-            error: float = 0.0) -> None:
-        p, i, d, b = ((gains.p, gains.i, gains.d, gains.setpoint_weight) if gains
-                      else (math.nan,) * 4)
-        rows.append(f'{name:34s} {p:10.4g} {i:9.4g} {d:9.4g} {b:6.3g} '
-                    f'{metrics.overshoot:7.3g} {metrics.rise_time:9.4g} '
-                    f'{metrics.settling_time:9.4g} {metrics.undershoot:6.2g} '
-                    f'{100.0 * error:7.3g}')
-
-    row('velocity open loop G(s)', None, design.open_loop)
-    for case in design.velocity_p.cases:
-        row(f'velocity P Kp={case.kp_rpm:g} V/rpm (linear)', PidGains(p=case.kp),
-            case.linear, case.steady_state_error)
-    for label, metrics in design.velocity_pi.metrics.items():
-        gains = dataclasses.replace(design.velocity_pi.gains,
-                                    setpoint_weight=float(label[2:]))
-        row(f'velocity PI {label}', gains, metrics)
-    position = design.position
-    row(f'position P ({position.overshoot:g} % OS)', position.p_gains, position.p_metrics)
-    row('position P + tachometer', position.tachometer_gains, position.tachometer_metrics)
-    notes = ['units: velocity p [V per rad/s], i [V per rad]; position p [V per rad], '
-             'd [V per rad/s] on the tachometer speed; OS, US, e_ss in % of the step',
-             f'velocity P with the clamp at {1.0 / design.velocity_p.sample_time:g} Hz, '
-             f'step {design.velocity_p.setpoint * RPM_PER_RAD_PER_S:g} rpm:']
-    for case in design.velocity_p.cases:
-        notes.append(f'  Kp={case.kp_rpm:g} V/rpm: final error '
-                     f'{100.0 * case.final_error:.3g} %, clamped '
-                     f'{100.0 * case.saturated_fraction:.3g} % of samples, sampled-loop pole '
-                     f'{case.discrete_pole:.3g}')
-    notes.append(f'  sampled loop stable for Kp < '
-                 f'{design.velocity_p.stability_limit / RPM_PER_RAD_PER_S:.4g} V/rpm')
-    return '\n'.join(rows + notes) + '\n'
-
-
-def write_figures(design: Design, *, directory: str | Path) -> list[Path]:
-    """Draw the design figures as PNG files (matplotlib Agg, no display needed).
-
-    Files: ``velocity_p_root_locus.png`` (pole and steady-state error versus Kp),
-    ``velocity_p_saturation.png`` (plant output and input with the clamp),
-    ``velocity_pi_step.png``, ``position_root_locus.png`` and ``position_step.png``.
-
-    Returns
-    -------
-    list of pathlib.Path
-        The files written.
-    """
-    from matplotlib.figure import Figure
-
-    directory = Path(directory)
-    directory.mkdir(parents=True, exist_ok=True)
-    written = []
-
-    def save(figure, name: str) -> None:
-        figure.tight_layout()
-        path = directory / name
-        figure.savefig(path, dpi=120)
-        written.append(path)
-
-    vp = design.velocity_p
-    figure = Figure(figsize=(9.0, 4.0))
-    pole_axes, error_axes = figure.subplots(1, 2)
-    gains_rpm = vp.gains / RPM_PER_RAD_PER_S
-    pole_axes.loglog(gains_rpm, -vp.poles)
-    pole_axes.set(xlabel='Kp [V/rpm]', ylabel='-closed-loop pole [rad/s]',
-                  title='Velocity P root locus (real axis)')
-    error_axes.loglog(gains_rpm, 100.0 * vp.steady_state_error)
-    error_axes.set(xlabel='Kp [V/rpm]', ylabel='steady-state error 1/(1 + Kp k) [%]',
-                   title='Velocity P steady-state error')
-    for axes in (pole_axes, error_axes):
-        for case in vp.cases:
-            axes.axvline(case.kp_rpm, color='gray', linestyle=':')
-        axes.axvline(vp.stability_limit / RPM_PER_RAD_PER_S, color='red', linestyle='--',
-                     label=f'sampled-loop limit at {1.0 / vp.sample_time:g} Hz')
-        axes.grid(True, which='both', alpha=0.3)
-    error_axes.legend()
-    save(figure, 'velocity_p_root_locus.png')
-
-    figure = Figure(figsize=(4.5 * len(vp.cases), 6.0))
-    axes = figure.subplots(2, len(vp.cases), squeeze=False)
-    for column, case in enumerate(vp.cases):
-        response = case.response
-        milliseconds = 1e3 * response.t
-        axes[0, column].plot(milliseconds, response.setpoint * RPM_PER_RAD_PER_S, 'k--',
-                             label='setpoint')
-        axes[0, column].plot(milliseconds, response.output * RPM_PER_RAD_PER_S,
-                             label='speed')
-        axes[0, column].set(ylabel='speed [rpm]',
-                            title=f'Velocity P, Kp = {case.kp_rpm:g} V/rpm')
-        axes[1, column].step(milliseconds, response.voltage, where='post', label='u')
-        for limit in vp.u_clamp:
-            axes[1, column].axhline(limit, color='red', linestyle=':')
-        axes[1, column].set(xlabel='t [ms]', ylabel='plant input u [V]')
-        for row in axes[:, column]:
-            row.grid(True, alpha=0.3)
-        axes[0, column].legend()
-    save(figure, 'velocity_p_saturation.png')
-
-    pi = design.velocity_pi
-    figure = Figure(figsize=(7.0, 6.0))
-    speed_axes, voltage_axes = figure.subplots(2, 1, sharex=True)
-    amplitude = vp.setpoint
-    for label, response in pi.responses.items():
-        milliseconds = 1e3 * response.t
-        speed_axes.plot(milliseconds, response.output * amplitude * RPM_PER_RAD_PER_S,
-                        label=label)
-        voltage_axes.plot(milliseconds, response.voltage * amplitude, label=label)
-    final = amplitude * RPM_PER_RAD_PER_S
-    speed_axes.axhline(final * (1.0 + pi.max_overshoot / 100.0), color='red', linestyle=':',
-                       label=f'{pi.max_overshoot:g} % overshoot')
-    for band in (0.98, 1.02):
-        speed_axes.axhline(final * band, color='gray', linestyle=':')
-    speed_axes.set(ylabel='speed [rpm]', title=f'Velocity PI: p = {pi.gains.p:.4g} V s/rad, '
-                   f'i = {pi.gains.i:.4g} V/rad, step {final:g} rpm (linear)')
-    voltage_axes.set(xlabel='t [ms]', ylabel='plant input u [V]')
-    for axes in (speed_axes, voltage_axes):
-        axes.grid(True, alpha=0.3)
-        axes.legend()
-    save(figure, 'velocity_pi_step.png')
-
-    position = design.position
-    figure = Figure(figsize=(7.0, 6.0))
-    axes = figure.subplots()
-    for name, color, locus, poles, zeta in (
-            ('P', 'C0', position.p_locus, position.p_poles, position.damping),
-            ('P + tachometer', 'C1', position.tachometer_locus, position.tachometer_poles,
-             position.tachometer_damping)):
-        axes.plot(locus.real.ravel(), locus.imag.ravel(), '.', markersize=2, color=color)
-        axes.plot(poles.real, poles.imag, 'x', markersize=10, color=color,
-                  label=f'{name}: poles at the design gain (zeta = {zeta:.3f})')
-        reach = 1.5 * np.max(np.abs(poles))
-        angle = math.acos(zeta)
-        axes.plot([-reach * math.cos(angle), 0.0, -reach * math.cos(angle)],
-                  [reach * math.sin(angle), 0.0, -reach * math.sin(angle)], ':', color=color)
-    reach = 2.0 * max(np.max(np.abs(position.p_poles)),
-                      np.max(np.abs(position.tachometer_poles)))
-    axes.set(xlim=(-reach, 0.1 * reach), ylim=(-reach, reach), xlabel='Re s [rad/s]',
-             ylabel='Im s [rad/s]', title='Position root loci (gain Kp), damping rays')
-    axes.grid(True, alpha=0.3)
-    axes.legend(loc='lower left')
-    save(figure, 'position_root_locus.png')
-
-    figure = Figure(figsize=(7.0, 6.0))
-    angle_axes, voltage_axes = figure.subplots(2, 1, sharex=True)
-    for (label, response), (gains, metrics) in zip(
-            position.responses.items(),
-            ((position.p_gains, position.p_metrics),
-             (position.tachometer_gains, position.tachometer_metrics))):
-        milliseconds = 1e3 * response.t
-        angle_axes.plot(milliseconds, response.output,
-                        label=f'{label}: Kp = {gains.p:.4g} V/rad, Kd = {gains.d:.3g} V s/rad,'
-                        f' OS {metrics.overshoot:.3g} %, Tr {1e3 * metrics.rise_time:.3g} ms')
-        voltage_axes.plot(milliseconds, response.voltage, label=label)
-    angle_axes.set(ylabel='angle per unit step [rad/rad]', title='Position step (linear)')
-    voltage_axes.set(xlabel='t [ms]', ylabel='u per unit step [V/rad]')
-    for axes in (angle_axes, voltage_axes):
-        axes.grid(True, alpha=0.3)
-        axes.legend(fontsize='small')
-    save(figure, 'position_step.png')
-    return written
-
-
-def write_design(design: Design, *, output: str | Path) -> list[Path]:
-    """Write parameter files, figures, the metrics table and every number under ``output``.
-
-    Files: ``velocity_controller.yaml`` (PI with setpoint weight), ``position_controller.yaml``
-    (P + tachometer), ``design.yaml`` (:meth:`Design.to_dict`), ``step_metrics.txt`` and
-    ``figures/*.png``.
-
-    Returns
-    -------
-    list of pathlib.Path
-        The files written.
-    """
-    directory = Path(output)
-    directory.mkdir(parents=True, exist_ok=True)
-    model = design.model
-    pi, position = design.velocity_pi, design.position
-    origin = (f'designed by `ros2 run pms_controllers design` for k = {model.k:.5g} rad/s per '
-              f'V, tau = {model.tau:.5g} s, loop dead time {pi.dead_time:.3g} s')
-    files = (
-        ('velocity_controller', pi.gains, 'velocity',
-         f'velocity PI, closed-loop double pole at {-pi.natural_frequency:.4g} rad/s '
-         f'(wn tau {pi.speed_ratio:.3g}), setpoint weight cancelling the PI zero; {origin}'),
-        ('position_controller', position.tachometer_gains, 'position',
-         f'position P + tachometer feedback (d acts on the tachometer speed), '
-         f'{position.tachometer_overshoot:g} % overshoot at the rise time of P alone; '
-         f'{origin}'))
-    written = []
-    for name, gains, loop, what in files:
-        path = directory / f'{name}.yaml'
-        path.write_text(parameter_text(gains=gains, loop=loop, comment=f'{name}: {what}'))
-        written.append(path)
-    path = directory / 'design.yaml'
-    path.write_text(yaml.safe_dump(design.to_dict(), sort_keys=False))
-    written.append(path)
-    path = directory / 'step_metrics.txt'
-    path.write_text(metrics_table(design))
-    written.append(path)
-    written += write_figures(design, directory=directory / 'figures')
-    return written

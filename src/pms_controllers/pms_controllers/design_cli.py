@@ -18,7 +18,8 @@ import argparse
 import sys
 from typing import Optional, Sequence
 
-from pms_controllers.design import design_controllers, metrics_table, write_design
+from pms_controllers.design import design_controllers
+from pms_controllers.design_output import metrics_table, write_design
 from pms_controllers.errors import PmsControllersError
 from pms_sim.errors import PmsSimError
 from pms_sim.first_order import load_model, RPM_PER_RAD_PER_S

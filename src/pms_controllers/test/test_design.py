@@ -8,12 +8,14 @@ import numpy as np
 import pytest
 import yaml
 
-from pms_controllers.design import (
-    closed_loop, design_controllers, design_position, design_velocity_pi, FirstOrderPlant,
-    overshoot_damping, PARAMETER_NAMES, parameter_file, parameter_text, simulate_discrete,
-    simulate_linear, step_metrics, write_design)
+from pms_controllers.design import design_controllers, design_position, design_velocity_pi, \
+    overshoot_damping
+from pms_controllers.design_output import design_numbers, PARAMETER_NAMES, parameter_file, \
+    parameter_text, write_design
 from pms_controllers.errors import DesignError
 from pms_controllers.pid import PidGains
+from pms_controllers.simulation import closed_loop, FirstOrderPlant, measured_step_metrics, \
+    simulate_discrete, simulate_linear, step_metrics
 from pms_sim.first_order import FirstOrderModel, RPM_PER_RAD_PER_S
 
 #: Ideal first-order model of the PMS (SPEC section 1): k [rad/s per V], tau [s].
@@ -253,7 +255,7 @@ def test_default_config_matches_the_ideal_model_design(design, node, attribute):
 
 
 def test_design_dict_is_plain_yaml(design):
-    data = yaml.safe_load(yaml.safe_dump(design.to_dict()))
+    data = yaml.safe_load(yaml.safe_dump(design_numbers(design)))
     assert data['position_p']['p'] == pytest.approx(0.418, rel=0.01)
     assert data['velocity_pi']['meets_spec'] is True
     assert data['velocity_p']['setpoint_rpm'] == pytest.approx(1000.0)
@@ -279,8 +281,6 @@ def test_design_refuses_negative_plant_gain(model):
 
 
 def test_measured_step_metrics_see_through_tachometer_noise():
-    from pms_controllers.design import measured_step_metrics
-
     tau, dt = 0.01, 1e-3
     t = np.arange(0.0, 0.4, dt)
     clean = 100.0 * (1.0 - np.exp(-t / tau))

@@ -6,7 +6,7 @@ import io
 import pytest
 import yaml
 
-from pms_controllers.design import PARAMETER_NAMES
+from pms_controllers.design_output import PARAMETER_NAMES
 from pms_controllers.design_cli import main
 from pms_sim.first_order import FirstOrderModel, save_model
 

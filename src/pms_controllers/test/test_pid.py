@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from pms_controllers.design import FirstOrderPlant, simulate_discrete
+from pms_controllers.simulation import FirstOrderPlant, simulate_discrete
 from pms_controllers.errors import GainsError, InputError
 from pms_controllers.pid import Pid, PidGains
 from pms_sim.first_order import FirstOrderModel

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from pms_controllers.design import measured_step_metrics, simulate_linear
+from pms_controllers.simulation import measured_step_metrics, simulate_linear
 from pms_ident import pipeline
 from pms_ident.bag import read_joint_states
 from pms_ident.excitation import load_program
@@ -61,7 +61,7 @@ TACH_WINDOW = 0.005
 def measured_step(t: np.ndarray, y: np.ndarray, *, setpoint: float,
                   window: float = 0.0) -> dict[str, float]:
     """Step metrics of a response from rest, the lab's way for noisy measurements
-    (:func:`pms_controllers.design.measured_step_metrics`), plus the steady-state error."""
+    (:func:`pms_controllers.simulation.measured_step_metrics`), plus the steady-state error."""
     info = measured_step_metrics(t, y, initial=float(y[0]), window=window)
     final = float(y[0]) + float(info['SteadyStateValue'])
     return {'rise_time': float(info['RiseTime']), 'settling_time': float(info['SettlingTime']),

@@ -12,7 +12,8 @@ import sys
 import time
 from pathlib import Path
 
-from pms_controllers.design import design_controllers, write_design
+from pms_controllers.design import design_controllers
+from pms_controllers.design_output import design_numbers, write_design
 from pms_driver.processes import reserve_domain
 from pms_ident import lab
 from pms_ident.lab.analysis import closed_loop_comparison, design_model, \
@@ -111,7 +112,7 @@ def run_lab(options: LabOptions, *, env: dict, domain: int) -> Path:
     return write_handout_page(
         options, answers=answers, open_loop=open_loop, steps=program_steps(open_loop['program']),
         identification=identification, agreement=agreement, design=design,
-        design_numbers=design.to_dict(),
+        design_numbers=design_numbers(design),
         comparison=closed_loop_comparison(design=design, runs=runs))
 
 
