@@ -3,9 +3,9 @@
 # 168.29 rad/s per V, tau = 0.01017 s
 /**:
   ros__parameters:
-    p: 0.7115611085860949  # [V per rad]
+    p: 0.71199101500363  # [V per rad]
     i: 0.0  # [V per rad s]
-    d: 0.004283663999588809  # [V per rad/s (tachometer)]
+    d: 0.004286752608496576  # [V per rad/s (tachometer)]
     setpoint_weight: 1.0  # [b, 0..1]
     u_clamp_min: -2.5  # [V]
     u_clamp_max: 2.5  # [V]

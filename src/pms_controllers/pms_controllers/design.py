@@ -484,21 +484,32 @@ def _undershoot_text(metrics: dict[str, StepMetrics], chosen: str, zero: float, 
             "overshoot): that is the anti-windup's job, not the weighting's.")
 
 
-def _damping_gain(loop_gain, damping: float) -> float:
-    """Return the root-locus gain where the dominant closed-loop poles have ``damping``."""
+def _position_gain(model: FirstOrderModel, damping: float, kd: float = 0.0) -> float:
+    """Return Kp [V/rad] that gives the loop k Kp / (tau s^2 + (1 + k Kd) s + k Kp) of
+    ``model`` (delay-free) the damping ratio ``damping``: (1 + k Kd)^2 / (4 zeta^2 tau k)."""
+    return (1.0 + model.k * kd) ** 2 / (4.0 * damping ** 2 * model.tau * model.k)
 
-    def excess(gain: float) -> float:
-        poles = np.asarray(control.root_locus_map(loop_gain, gains=[gain]).loci)[0]
-        dominant = poles[np.argmax(poles.real)]
-        return -dominant.real / abs(dominant) - damping
 
-    low = 1e-9
-    high = 1e-3
-    while excess(high) > 0.0:
-        high *= 2.0
-        if high > 1e9:
-            raise DesignError(f'no gain reaches damping {damping:.3g} on this root locus')
-    return float(brentq(excess, low, high, xtol=1e-15, rtol=1e-12))
+def _normalized_rise_time(damping: float) -> float:
+    """Return wn times the 10-90 % rise time of wn^2 / (s^2 + 2 zeta wn s + wn^2), 0 < zeta <= 1.
+
+    From the exact step response, x = wn t: 1 - exp(-zeta x) sin(sqrt(1 - zeta^2) x +
+    acos zeta) / sqrt(1 - zeta^2), rising monotonically to its first peak at
+    x = pi / sqrt(1 - zeta^2); 1 - exp(-x) (1 + x) when critically damped.
+    """
+    if damping >= 1.0:
+        def response(x: float) -> float:
+            return 1.0 - math.exp(-x) * (1.0 + x)
+        end = 10.0  # response(10) = 1 - 5e-4
+    else:
+        root = math.sqrt(1.0 - damping ** 2)
+
+        def response(x: float) -> float:
+            return 1.0 - math.exp(-damping * x) * math.sin(root * x + math.acos(damping)) / root
+        end = math.pi / root
+    low, high = (brentq(lambda x: response(x) - level, 0.0, end, xtol=1e-14)
+                 for level in (0.1, 0.9))
+    return high - low
 
 
 def design_position(*, model: FirstOrderModel, overshoot: float = 10.0,
@@ -507,12 +518,14 @@ def design_position(*, model: FirstOrderModel, overshoot: float = 10.0,
                     loop_delay: float = 0.0) -> PositionDesign:
     """Position P for an overshoot, then tachometer feedback for less at the same rise time.
 
-    P: the closed loop k Kp / (tau s^2 + s + k Kp) of H(s) = G(s) / s; Kp is where the root
-    locus crosses the damping of ``overshoot`` (for the delay-free model
-    Kp = 1 / (4 zeta^2 tau k)). Tachometer: u = Kp (r - theta) - Kd w makes the loop
-    k Kp / (tau s^2 + (1 + k Kd) s + k Kp); for each Kd, Kp is put at the damping of
-    ``tachometer_overshoot`` on the locus of G / (1 + Kd G) / s, and Kd is chosen so the
-    10-90 % rise time equals the P loop's.
+    P: the closed loop k Kp / (tau s^2 + s + k Kp) of H(s) = G(s) / s has the damping
+    zeta of ``overshoot`` at Kp = 1 / (4 zeta^2 tau k) (where the root locus crosses that
+    damping). Tachometer: u = Kp (r - theta) - Kd w makes the loop
+    k Kp / (tau s^2 + (1 + k Kd) s + k Kp), damping zeta_t of ``tachometer_overshoot`` at
+    Kp = (1 + k Kd)^2 / (4 zeta_t^2 tau k); a second-order loop's 10-90 % rise time is
+    r(zeta) / wn, so the P loop's rise time is kept by
+    Kd = (zeta_t r(zeta_t) / (zeta r(zeta)) - 1) / k, r computed from the exact step
+    response (no search over step responses).
 
     The loop's dead time (model delay + ``loop_delay``) is added to tau before the design
     (a lag of the same average residence time): the delay-free design overshoots by half as
@@ -548,26 +561,13 @@ def design_position(*, model: FirstOrderModel, overshoot: float = 10.0,
     zeta_tacho = overshoot_damping(tachometer_overshoot)
     base = PidGains(u_clamp_min=u_clamp[0], u_clamp_max=u_clamp[1],
                     antiwindup_strategy='back_calculation')
-    p_gains = dataclasses.replace(base, p=_damping_gain(plant * encoder, zeta))
+    p_gains = dataclasses.replace(base, p=_position_gain(model, zeta))
     p_loop = closed_loop(model=model, gains=p_gains, loop='position')
     grid = time_grid(p_loop)
     p_metrics = step_metrics(system=p_loop, t=grid)
-
-    def tachometer_gains(kd: float) -> PidGains:
-        inner = control.feedback(plant, kd) * encoder
-        return dataclasses.replace(base, p=_damping_gain(inner, zeta_tacho), d=kd)
-
-    def rise_excess(kd: float) -> float:
-        system = closed_loop(model=model, gains=tachometer_gains(kd), loop='position')
-        return step_metrics(system=system, t=grid).rise_time - p_metrics.rise_time
-
-    high = 1.0 / model.k
-    while rise_excess(high) > 0.0:
-        high *= 2.0
-        if high > 1e3 / model.k:
-            raise DesignError('no tachometer gain reaches the P loop rise time')
-    kd = brentq(rise_excess, 0.0, high, xtol=1e-12, rtol=1e-5)
-    tacho_gains = tachometer_gains(kd)
+    kd = (zeta_tacho * _normalized_rise_time(zeta_tacho)
+          / (zeta * _normalized_rise_time(zeta)) - 1.0) / model.k
+    tacho_gains = dataclasses.replace(base, p=_position_gain(model, zeta_tacho, kd), d=kd)
     tacho_loop = closed_loop(model=model, gains=tacho_gains, loop='position')
     multipliers = np.logspace(-3, 2, 301)
     loci = {}
