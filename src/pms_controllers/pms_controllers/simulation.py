@@ -224,12 +224,14 @@ def step_metrics(*, system, t: Optional[ArrayLike] = None) -> StepMetrics:
 
 
 def measured_step_metrics(t: ArrayLike, y: ArrayLike, *, initial: float = 0.0,
-                          window: float = 0.0, final_window: float = 0.1) -> dict[str, float]:
+                          window: float = 0.0, final_window: float = 0.1,
+                          target: Optional[float] = None) -> dict[str, float]:
     """Return step metrics (python-control ``step_info``) of a measured (noisy) step response.
 
     Noise handling: the final value is the mean of the raw samples over the last
-    ``final_window`` [s], and the 2 % settling band and the overshoot are taken against
-    it; before ``step_info`` the samples are smoothed by a centred moving average of
+    ``final_window`` [s], and the 2 % settling band, the rise levels and the overshoot are
+    taken against it, or against ``target`` (a closed loop's setpoint step) when given;
+    before ``step_info`` the samples are smoothed by a centred moving average of
     ``window`` [s] (one tachometer ripple period removes the ripple and divides the white
     noise by the square root of the window length; 0 = no smoothing).
 
@@ -245,6 +247,8 @@ def measured_step_metrics(t: ArrayLike, y: ArrayLike, *, initial: float = 0.0,
         Moving-average length [s] (rounded to an odd number of samples).
     final_window : float
         Span at the end of the record that defines the final value [s].
+    target : float, optional
+        The step's target relative to ``initial`` (the setpoint step) [unit of the loop].
 
     Returns
     -------
@@ -260,7 +264,8 @@ def measured_step_metrics(t: ArrayLike, y: ArrayLike, *, initial: float = 0.0,
     if half > 0:
         y = np.convolve(y, np.ones(2 * half + 1) / (2 * half + 1), mode='valid')
         t = t[half:len(t) - half]
-    return control.step_info(y, timepts=t, yfinal=final, SettlingTimeThreshold=0.02,
+    return control.step_info(y, timepts=t, yfinal=final if target is None else target,
+                             SettlingTimeThreshold=0.02,
                              RiseTimeLimits=(0.1, 0.9))
 
 

@@ -7,6 +7,7 @@ The same identification pipeline as ``pms_ident identify`` and the same design a
 from __future__ import annotations
 
 import dataclasses
+import math
 from pathlib import Path
 from typing import Any
 
@@ -17,13 +18,16 @@ from pms_ident import pipeline
 from pms_ident.bag import read_joint_states
 from pms_ident.excitation import load_program
 from pms_ident.identify_cli import read_recording
-from pms_ident.lab.experiments import POSITION_STEP, VELOCITY_STEP
 from pms_ident.lab.options import LabOptions
 from pms_ident.segments import segments_from_marks
+from pms_ident.identification.validation import validate_model
 from pms_sim.first_order import load_model
+from pms_sim.model import first_order_approximation
+from pms_sim.parameters import MotorParameters
 
-__all__ = ['read_run', 'identification_results', 'program_steps', 'measured_step',
-           'DESIGN_METHODS', 'design_model', 'loop_delay', 'closed_loop_comparison']
+__all__ = ['read_run', 'identification_results', 'table1_validation', 'open_loop_program_run',
+           'measured_step', 'DESIGN_METHODS', 'design_model', 'loop_delay',
+           'closed_loop_comparison']
 
 
 def read_run(bag: Path) -> dict[str, np.ndarray]:
@@ -49,25 +53,61 @@ def identification_results(options: LabOptions, run: dict[str, Any]):
     return result, agreement
 
 
-def program_steps(program: Path):
-    """The step part of the open-loop program that ran (amplitudes [V], both signs)."""
-    return load_program(program).step
+def table1_validation(identification) -> dict[str, Any]:
+    """Q5, Q7, Q9: the held-out 2.5 V step against Table 1's first-order model and against
+    each identified model, with the steady-state offsets [% of the measured value]."""
+    validations = {m.method: m.validation for m in identification.methods
+                   if m.validation is not None}
+    if not validations:
+        return {}
+    held = next(iter(validations.values()))
+    table1 = first_order_approximation(MotorParameters()).model
+    validations = {'table1': validate_model(model=table1, t=held.t, u=held.u, y=held.y,
+                                            experiment=held.experiment), **validations}
+    steady = held.t >= held.t[-1] - 0.2 * (held.t[-1] - held.t[0])
+    measured = float(np.mean(held.y[steady]))
+    offsets = {name: 100.0 * (float(np.mean(v.y_hat[steady])) - measured) / measured
+               for name, v in validations.items()}
+    return {'validations': validations, 'measured_steady_state': measured,
+            'offsets': offsets, 'models': {'table1': table1, **{
+                name: v.model for name, v in validations.items() if name != 'table1'}}}
 
 
-#: Moving average over one tachometer ripple period at 1000 rpm before step metrics [s]
+def open_loop_program_run(program: Path):
+    """The open-loop program that ran (its step and sine blocks: amplitudes [V], ...)."""
+    return load_program(program)
+
+
+#: Moving average over one tachometer ripple period at 1000 rpm: the smoothed metrics shown
+#: beside the raw ones for the velocity loop (stated on the page) [s]
 TACH_WINDOW = 0.005
 
 
 def measured_step(t: np.ndarray, y: np.ndarray, *, setpoint: float,
                   window: float = 0.0) -> dict[str, float]:
-    """Step metrics of a response from rest, the lab's way for noisy measurements
-    (:func:`pms_controllers.simulation.measured_step_metrics`), plus the steady-state error."""
-    info = measured_step_metrics(t, y, initial=float(y[0]), window=window)
-    final = float(y[0]) + float(info['SteadyStateValue'])
-    return {'rise_time': float(info['RiseTime']), 'settling_time': float(info['SettlingTime']),
-            'overshoot': float(info['Overshoot']), 'undershoot': float(info['Undershoot']),
-            'final_value': final, 'steady_state_error': (setpoint - final) / setpoint,
-            'peak_voltage': float('nan')}
+    """Step metrics of a closed-loop response from rest against its ``setpoint``.
+
+    Rise (10-90 %), 2 % settling band and overshoot are of the setpoint step
+    (:func:`pms_controllers.simulation.measured_step_metrics` with ``target``); the final
+    value is the mean of the last 0.1 s of raw samples; ``window`` [s] smooths before the
+    metrics (0: raw samples). Settling is nan when the band is never entered for good.
+    """
+    start = float(y[0])
+    info = measured_step_metrics(t, y, initial=start, window=window, target=setpoint - start)
+    final = start + float(np.mean(np.asarray(y)[t >= t[-1] - 0.1] - start))
+    settled = float(info['SettlingTime'])
+    tail = np.abs(np.asarray(y)[t >= t[-1] - 0.1] - setpoint) <= 0.02 * abs(setpoint - start)
+    return {'rise_time': float(info['RiseTime']),
+            'settling_time': settled if bool(np.all(tail)) or window else math.nan,
+            'overshoot': _zero(float(info['Overshoot'])),
+            'undershoot': _zero(float(info['Undershoot'])),
+            'final_value': final, 'steady_state_error': _zero((setpoint - final) / setpoint),
+            'peak_voltage': math.nan}
+
+
+def _zero(value: float, *, tolerance: float = 1e-9) -> float:
+    """Round float noise around zero (1e-14 % overshoot) to 0."""
+    return 0.0 if abs(value) < tolerance else value
 
 
 #: identification methods by preference for the design: the step fit with a dead time first
@@ -87,42 +127,62 @@ def loop_delay(options: LabOptions) -> float:
     return 0.5 / options.rate_hz
 
 
-def closed_loop_comparison(*, design, runs: dict[str, Path]) -> dict[str, Any]:
-    """Rig (bag) versus simulation (design tool, identified model with the loop's dead
-    time) for each closed loop."""
-    cases = {
-        'velocity_step': ('velocity', design.velocity_pi.gains, VELOCITY_STEP),
-        'velocity_sine': ('velocity', design.velocity_pi.gains, None),
-        'position_p': ('position', design.position.p_gains, POSITION_STEP),
-        'position_tachometer': ('position', design.position.tachometer_gains, POSITION_STEP),
-    }
+def closed_loop_comparison(*, model, dead_time: float,
+                           cases: dict[str, tuple[str, Any, Path, float | dict]]
+                           ) -> dict[str, Any]:
+    """Rig (bag) versus simulation for each closed loop run.
+
+    ``cases``: name -> (loop, gains, bag, what): ``what`` is the setpoint step [rad/s or
+    rad] or the sinusoid's parameters (offset, amplitude [rad/s or rad], frequency
+    [rad/s]). The simulation is the handout's (``model`` without delay, as MATLAB
+    ``step``/``lsim`` of the identified model) and, on the real loop, the same with the
+    loop's ``dead_time`` [s].
+    """
+    delay_free = dataclasses.replace(model, delay=0.0)
     comparison = {}
-    for name, (loop, gains, step) in cases.items():
-        data = read_run(runs[name])
+    for name, (loop, gains, bag, what) in cases.items():
+        step = None if isinstance(what, dict) else what
+        data = read_run(bag)
         if step is not None:
             data = _from_first_command(data)
         y = data['velocity'] if loop == 'velocity' else data['position']
         t = data['t']
         if step is None:
-            setpoint = _sine_setpoint(runs[name], t)
+            setpoint, inside = _sine_setpoint(bag, t)
+            # the program's sinusoid only: from rest to the end of its last segment
+            last = int(np.flatnonzero(inside)[-1]) + 1 if inside.any() else t.size
+            t, y, setpoint = t[:last], y[:last], setpoint[:last]
+            data = {key: value[:last] for key, value in data.items()}
         else:
             setpoint = np.full_like(t, step)
         # the simulation runs on the nominal sample grid (stamps carry float rounding)
         grid = np.arange(t.size) * float(np.median(np.diff(t)))
-        simulated = simulate_linear(model=design.model, gains=gains, loop=loop, t=grid,
-                                    setpoint=setpoint, dead_time=design.velocity_pi.dead_time)
+        simulated = simulate_linear(model=delay_free, gains=gains, loop=loop, t=grid,
+                                    setpoint=setpoint)
+        delayed = simulate_linear(model=delay_free, gains=gains, loop=loop, t=grid,
+                                  setpoint=setpoint, dead_time=dead_time)
         entry = {'loop': loop, 't': t, 'setpoint': setpoint, 'rig': y,
                  'rig_voltage': data['voltage'], 'simulation': simulated.output,
-                 'simulation_voltage': simulated.voltage,
-                 'gains': dataclasses.asdict(gains),
-                 'rms_difference': float(np.sqrt(np.mean((y - simulated.output) ** 2)))}
+                 'simulation_voltage': simulated.voltage, 'simulation_dead_time': delayed.output,
+                 'gains': dataclasses.asdict(gains), 'dead_time': dead_time,
+                 'rms_difference': float(np.sqrt(np.mean((y - simulated.output) ** 2))),
+                 'rms_difference_dead_time': float(np.sqrt(np.mean((y - delayed.output) ** 2)))}
         if step is not None:
-            entry['rig_metrics'] = measured_step(
-                t, y, setpoint=step, window=TACH_WINDOW if loop == 'velocity' else 0.0)
-            entry['simulation_metrics'] = measured_step(t, simulated.output, setpoint=step)
+            entry['rig_metrics'] = measured_step(t, y, setpoint=step)
             entry['rig_metrics']['peak_voltage'] = float(np.max(np.abs(data['voltage'])))
+            if loop == 'velocity':
+                entry['rig_metrics_smoothed'] = measured_step(t, y, setpoint=step,
+                                                              window=TACH_WINDOW)
+            entry['simulation_metrics'] = measured_step(t, simulated.output, setpoint=step)
             entry['simulation_metrics']['peak_voltage'] = float(
                 np.max(np.abs(simulated.voltage)))
+            entry['simulation_dead_time_metrics'] = measured_step(t, delayed.output,
+                                                                  setpoint=step)
+        else:
+            steady = t >= t[-1] - 2 * math.pi / what['frequency']  # the last period
+            entry['rig_amplitude'] = float(np.ptp(y[steady]) / 2)
+            entry['simulation_amplitude'] = float(np.ptp(simulated.output[steady]) / 2)
+            entry['setpoint_amplitude'] = float(np.ptp(setpoint[steady]) / 2)
         comparison[name] = entry
     return comparison
 
@@ -137,17 +197,20 @@ def _from_first_command(data: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     return cut
 
 
-def _sine_setpoint(bag: Path, t: np.ndarray) -> np.ndarray:
-    """The setpoint the experiment commanded, rebuilt from its recorded segment marks."""
+def _sine_setpoint(bag: Path, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The setpoint the experiment commanded, rebuilt from its recorded segment marks, and
+    the mask of the samples inside its segments."""
     recording = read_recording(str(bag))
     segments = segments_from_marks(recording.marks)
-    absolute = recording.stamp_ns * 1e-9
+    absolute = recording.stamp_ns[:t.size] * 1e-9
     setpoint = np.zeros_like(t)
+    mask = np.zeros(t.size, dtype=bool)
     for segment in segments:
         inside = (absolute > segment.start) & (absolute <= segment.end)
+        mask |= inside
         # the command issued at sample k acts from sample k + 1 (one-sample hold)
         setpoint[inside] = [segment.command(s) for s in absolute[inside] - _period(absolute)]
-    return setpoint
+    return setpoint, mask
 
 
 def _period(absolute: np.ndarray) -> float:

@@ -15,14 +15,15 @@ import yaml
 from pms_ident.lab.options import LabOptions
 from pms_sim.first_order import RPM_PER_RAD_PER_S
 
-__all__ = ['VELOCITY_STEP', 'VELOCITY_SINE', 'POSITION_STEP', 'RECORDED', 'write_yaml',
-           'open_loop_program', 'setpoint_program']
+__all__ = ['VELOCITY_STEP', 'VELOCITY_SINE', 'POSITION_STEP', 'POSITION_SINE', 'RECORDED',
+           'write_yaml', 'open_loop_program', 'setpoint_program']
 
 #: the setpoint steps of the closed-loop experiments
 VELOCITY_STEP = 1000.0 / RPM_PER_RAD_PER_S   # [rad/s] (1000 rpm)
 VELOCITY_SINE = {'offset': 1000.0 / RPM_PER_RAD_PER_S, 'amplitude': 300.0 / RPM_PER_RAD_PER_S,
                  'frequency': 10.0}         # [rad/s], [rad/s], [rad/s]
 POSITION_STEP = math.pi / 2                  # [rad] (90 degrees)
+POSITION_SINE = {'offset': 0.0, 'amplitude': math.pi / 4, 'frequency': 10.0}  # rad, rad, rad/s
 RECORDED = ['joint_states', 'voltage_command', 'experiment/segments', 'velocity_setpoint',
             'position_setpoint', '/diagnostics']
 

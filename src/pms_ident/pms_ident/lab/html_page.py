@@ -25,26 +25,47 @@ _STYLE = """
 body { font-family: system-ui, sans-serif; max-width: 60rem; margin: 2rem auto; padding: 0 1rem;
        color: #222; line-height: 1.45; }
 h1 { border-bottom: 2px solid #345; } h2 { margin-top: 2.2rem; color: #234; }
+h3.real-loop { color: #5a3d00; border-top: 1px dashed #cc9; padding-top: 0.4rem; }
 table { border-collapse: collapse; margin: 0.8rem 0; font-size: 0.92rem; }
 th, td { border: 1px solid #bbb; padding: 0.25rem 0.6rem; text-align: right; }
 th { background: #eef; } td:first-child, th:first-child { text-align: left; }
 figure { margin: 1rem 0; } figure img { max-width: 100%; border: 1px solid #ddd; }
 figcaption { font-size: 0.88rem; color: #555; }
 .note { background: #f6f6f0; border-left: 4px solid #cc9; padding: 0.4rem 0.8rem; }
+.eq { font-family: 'DejaVu Serif', Georgia, serif; font-size: 1.05rem; margin-left: 1.5rem;
+      white-space: pre-wrap; }
+.answer { font-weight: 600; }
 code { background: #f3f3f3; padding: 0 0.2rem; }
 nav a { margin-right: 0.6rem; }
+@media print {
+  body { max-width: none; margin: 0; font-size: 10.5pt; }
+  nav { display: none; }
+  section.group { break-before: page; }
+  figure, table, .eq { break-inside: avoid; }
+  h2, h3 { break-after: avoid; }
+  figure img { max-height: 22cm; border: none; }
+}
 """
 
 
 def fmt(value: Any, digits: int = 4) -> str:
-    """Format a number with ``digits`` significant figures (text passes through)."""
-    if isinstance(value, bool) or value is None:
-        return str(value)
+    """Format a number with ``digits`` significant figures (text passes through).
+
+    Float noise around zero (|x| < 1e-12) prints as 0, NaN and None as 'n/a'.
+    """
+    if value is None:
+        return 'n/a'
+    if isinstance(value, bool):
+        return 'yes' if value else 'no'
     if isinstance(value, int):
         return str(value)
     if isinstance(value, float):
-        if math.isnan(value) or math.isinf(value):
-            return str(value)
+        if math.isnan(value):
+            return 'n/a'
+        if math.isinf(value):
+            return '∞' if value > 0 else '−∞'
+        if abs(value) < 1e-12:
+            return '0'
         return f'{value:.{digits}g}'
     return str(value)
 
@@ -65,12 +86,33 @@ class HtmlPage:
         self.directory = Path(directory)
         self.results: dict[str, Any] = {}
         self._sections: list[tuple[str, str, list[str]]] = []
+        self._groups: set[int] = set()
 
-    def section(self, key: str, title: str, *, results: dict[str, Any] | None = None) -> None:
-        """Start a section (e.g. ``'Q5'``); ``results`` are stored under ``key``."""
+    def section(self, key: str, title: str, *, results: dict[str, Any] | None = None,
+                group: bool = False) -> None:
+        """Start a section (e.g. ``'Q5'``); ``results`` are stored under ``key``.
+
+        ``group`` starts a group of sections (a new printed page).
+        """
         self._sections.append((key, title, []))
+        if group:
+            self._groups.add(len(self._sections) - 1)
         if results is not None:
             self.results[key] = results
+
+    def heading(self, text: str, *, real_loop: bool = False) -> None:
+        """A sub-heading; ``real_loop`` marks where the project goes beyond the handout."""
+        css = ' class="real-loop"' if real_loop else ''
+        self._body().append(f'<h3{css}>{html.escape(text)}</h3>')
+
+    def equation(self, text: str) -> None:
+        """A displayed expression in typeset plain text (Unicode, no network needed)."""
+        self._body().append(f'<p class="eq">{html.escape(text)}</p>')
+
+    def answer(self, question: str, reply: str) -> None:
+        """A yes/no (or short) answer to one of the handout's questions."""
+        self._body().append(f'<p>{html.escape(question)} <span class="answer">'
+                            f'{html.escape(reply)}</span></p>')
 
     def _body(self) -> list[str]:
         return self._sections[-1][2]
@@ -114,20 +156,28 @@ class HtmlPage:
         parts = [f'<!DOCTYPE html><html lang="en"><head><meta charset="utf-8">'
                  f'<title>{html.escape(self.title)}</title><style>{_STYLE}</style></head>'
                  f'<body><h1>{html.escape(self.title)}</h1><nav>{nav}</nav>']
-        for key, title, body in self._sections:
-            parts.append(f'<section id="{html.escape(key)}"><h2>{html.escape(key)}: '
+        for index, (key, title, body) in enumerate(self._sections):
+            css = ' class="group"' if index in self._groups else ''
+            parts.append(f'<section id="{html.escape(key)}"{css}><h2>{html.escape(key)}: '
                          f'{html.escape(title)}</h2>{"".join(body)}</section>')
         parts.append(f'<script>{_IMAGE_CHECK}</script></body></html>')
         page = self.directory / 'index.html'
         page.write_text('\n'.join(parts))
         (self.directory / 'results.json').write_text(
-            json.dumps(self.results, indent=2, default=_json_default) + '\n')
+            json.dumps(_strict(self.results), indent=2, allow_nan=False) + '\n')
         return page
 
 
-def _json_default(value: Any) -> Any:
+def _strict(value: Any) -> Any:
+    """Plain JSON values: numpy to Python, NaN and infinity to None (strict JSON)."""
+    if isinstance(value, dict):
+        return {str(key): _strict(item) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_strict(item) for item in value]
     if hasattr(value, 'tolist'):
-        return value.tolist()
-    if hasattr(value, 'item'):
-        return value.item()
+        return _strict(value.tolist())
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return value
     return str(value)

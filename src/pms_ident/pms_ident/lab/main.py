@@ -16,16 +16,15 @@ from pms_controllers.design import design_controllers
 from pms_controllers.design_output import design_numbers, write_design
 from pms_driver.processes import reserve_domain
 from pms_ident import lab
+from pms_ident.lab import answers
 from pms_ident.lab.analysis import closed_loop_comparison, design_model, \
-    identification_results, loop_delay, program_steps
-from pms_ident.lab.experiments import POSITION_STEP, setpoint_program, VELOCITY_SINE, \
-    VELOCITY_STEP
+    identification_results, loop_delay, open_loop_program_run, table1_validation
+from pms_ident.lab.experiments import POSITION_SINE, POSITION_STEP, setpoint_program, \
+    VELOCITY_SINE, VELOCITY_STEP
 from pms_ident.lab.handout_page import write_handout_page
 from pms_ident.lab.options import LabError, LabOptions
 from pms_ident.lab.runtime import Monitor
 from pms_ident.lab.stages import closed_loop_stage, open_loop_stage
-from pms_sim import model_cli
-from pms_sim.parameters import MotorParameters
 
 __all__ = ['main', 'run_lab']
 
@@ -67,53 +66,70 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def run_lab(options: LabOptions, *, env: dict, domain: int) -> Path:
-    """Run every stage and write the report; return the page's path."""
+    """Run every stage, analyse, and write the report; return the page's path."""
     out = options.output
     out.mkdir(parents=True, exist_ok=True)
     if (out / 'logs').exists():
         shutil.rmtree(out / 'logs')
-    figures = out / 'figures'
     print('Q1-Q4 modelling', flush=True)
-    answers = model_cli.modelling_answers(MotorParameters())
-    model_cli.plot_step_responses(MotorParameters(), figures / 'q4_step_responses.png')
+    results, curves = answers.modelling()
     monitor = Monitor(domain)
     try:
         open_loop = open_loop_stage(options, env=env, monitor=monitor)
         identification, agreement = identification_results(options, open_loop)
         print(f'  identified: {identification.summary()}', flush=True)
         print('Q10-Q12, Q14-Q17 design', flush=True)
-        design = design_controllers(model=design_model(identification.models),
-                                    sample_time=1.0 / options.rate_hz,
+        model = design_model(identification.models)
+        velocity, velocity_curves, pi_gains = answers.velocity_design(
+            model, sample_time=1.0 / options.rate_hz)
+        position, position_curves, p_gains, kd_gains = answers.position_design(model)
+        results.update(velocity, **position)
+        curves.update(velocity_curves, **position_curves)
+        design = design_controllers(model=model, sample_time=1.0 / options.rate_hz,
                                     loop_delay=loop_delay(options))
         write_design(design, output=out / 'gains')
         velocity_file = out / 'gains' / 'velocity_controller.yaml'
         position_file = out / 'gains' / 'position_controller.yaml'
-        runs = {
-            'velocity_step': closed_loop_stage(
-                options, 'velocity_step', env=env, monitor=monitor, loop='velocity',
-                params_file=velocity_file, overrides={'setpoint': VELOCITY_STEP},
-                duration=0.4),
-            'velocity_sine': closed_loop_stage(
-                options, 'velocity_sine', env=env, monitor=monitor, loop='velocity',
-                params_file=velocity_file, overrides={},
-                program=setpoint_program(options, 'velocity_sine', sine=VELOCITY_SINE)),
-            'position_p': closed_loop_stage(
-                options, 'position_p', env=env, monitor=monitor, loop='position',
-                params_file=position_file, overrides={
-                    'setpoint': POSITION_STEP, 'p': design.position.p_gains.p, 'd': 0.0},
-                duration=0.5),
-            'position_tachometer': closed_loop_stage(
-                options, 'position_tachometer', env=env, monitor=monitor, loop='position',
-                params_file=position_file, overrides={'setpoint': POSITION_STEP},
-                duration=0.5),
+        pi = {'p': pi_gains.p, 'i': pi_gains.i, 'setpoint_weight': 1.0}
+        handout_p = {'p': p_gains.p, 'd': 0.0}
+        handout_kd = {'p': kd_gains.p, 'd': kd_gains.d}
+        stages = {  # name: (loop, parameter file, overrides, step duration [s] or program)
+            'velocity_step': ('velocity', velocity_file, {**pi, 'setpoint': VELOCITY_STEP},
+                              0.4),
+            'velocity_sine': ('velocity', velocity_file, pi, VELOCITY_SINE),
+            'position_p': ('position', position_file, {**handout_p, 'setpoint': POSITION_STEP},
+                           0.5),
+            'position_tachometer': ('position', position_file,
+                                    {**handout_kd, 'setpoint': POSITION_STEP}, 0.5),
+            'position_sine': ('position', position_file, handout_kd, POSITION_SINE),
+            'position_real_loop': ('position', position_file, {'setpoint': POSITION_STEP},
+                                   0.5),
         }
+        runs = {}
+        for name, (loop, params_file, overrides, what) in stages.items():
+            sine = isinstance(what, dict)
+            runs[name] = closed_loop_stage(
+                options, name, env=env, monitor=monitor, loop=loop, params_file=params_file,
+                overrides=overrides, duration=0.0 if sine else what,
+                program=setpoint_program(options, name, sine=what) if sine else None)
     finally:
         monitor.close()
+    real_loop = design.position.tachometer_gains
+    cases = {'velocity_step': ('velocity', pi_gains, runs['velocity_step'], VELOCITY_STEP),
+             'velocity_sine': ('velocity', pi_gains, runs['velocity_sine'], VELOCITY_SINE),
+             'position_p': ('position', p_gains, runs['position_p'], POSITION_STEP),
+             'position_tachometer': ('position', kd_gains, runs['position_tachometer'],
+                                     POSITION_STEP),
+             'position_sine': ('position', kd_gains, runs['position_sine'], POSITION_SINE),
+             'position_real_loop': ('position', real_loop, runs['position_real_loop'],
+                                    POSITION_STEP)}
+    comparison = closed_loop_comparison(model=model, dead_time=design.velocity_pi.dead_time,
+                                        cases=cases)
     return write_handout_page(
-        options, answers=answers, open_loop=open_loop, steps=program_steps(open_loop['program']),
-        identification=identification, agreement=agreement, design=design,
-        design_numbers=design_numbers(design),
-        comparison=closed_loop_comparison(design=design, runs=runs))
+        options, results=results, curves=curves, open_loop=open_loop,
+        program=open_loop_program_run(open_loop['program']), identification=identification,
+        agreement=agreement, table1=table1_validation(identification), design=design,
+        design_numbers=design_numbers(design), comparison=comparison)
 
 
 if __name__ == '__main__':
