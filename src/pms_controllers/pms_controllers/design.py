@@ -265,8 +265,9 @@ class PositionDesign:
 
 @dataclasses.dataclass(frozen=True)
 class Design:
-    """All designs for one model (:func:`pms_controllers.design_output.design_numbers` gives
-    every number).
+    """All designs for one model.
+
+    :func:`pms_controllers.design_output.design_numbers` gives every number.
 
     Parameters
     ----------
@@ -485,8 +486,11 @@ def _undershoot_text(metrics: dict[str, StepMetrics], chosen: str, zero: float, 
 
 
 def _position_gain(model: FirstOrderModel, damping: float, kd: float = 0.0) -> float:
-    """Return Kp [V/rad] that gives the loop k Kp / (tau s^2 + (1 + k Kd) s + k Kp) of
-    ``model`` (delay-free) the damping ratio ``damping``: (1 + k Kd)^2 / (4 zeta^2 tau k)."""
+    """Return Kp [V/rad] = (1 + k Kd)^2 / (4 zeta^2 tau k) for the damping ``damping``.
+
+    The damping of the loop k Kp / (tau s^2 + (1 + k Kd) s + k Kp) of the delay-free
+    ``model`` with tachometer gain ``kd`` [V s/rad].
+    """
     return (1.0 + model.k * kd) ** 2 / (4.0 * damping ** 2 * model.tau * model.k)
 
 

@@ -39,8 +39,11 @@ def read_run(bag: Path) -> dict[str, np.ndarray]:
 
 
 def identification_results(options: LabOptions, run: dict[str, Any]):
-    """Identify the open-loop bag offline (as ``pms_ident identify``) and compare the
-    models with the ones the identifier node wrote from the live topics."""
+    """Identify the open-loop bag offline (as ``pms_ident identify``).
+
+    Returns the result and, per method, the largest relative difference of k and tau from
+    the model the identifier node wrote from the live topics.
+    """
     result = pipeline.identify([read_recording(str(run['bag']))], validation_amplitude=2.5)
     models_dir = options.output / 'models'
     pipeline.write_outputs(result, models_dir)
@@ -54,8 +57,11 @@ def identification_results(options: LabOptions, run: dict[str, Any]):
 
 
 def table1_validation(identification) -> dict[str, Any]:
-    """Q5, Q7, Q9: the held-out 2.5 V step against Table 1's first-order model and against
-    each identified model, with the steady-state offsets [% of the measured value]."""
+    """Compare the held-out 2.5 V step with Table 1's first-order model and the fits (Q5, Q7, Q9).
+
+    Returns the validations by model, the measured steady state [rad/s] and each model's
+    steady-state offset [% of the measured value].
+    """
     validations = {m.method: m.validation for m in identification.methods
                    if m.validation is not None}
     if not validations:
@@ -121,9 +127,11 @@ def design_model(models: dict[str, Any]):
 
 
 def loop_delay(options: LabOptions) -> float:
-    """The loop's dead time beyond the identified model [s]: the hold's half period. The
-    computation and transport delay of a realtime loop is in the model's fitted delay
-    already: the experiment answered each sample by the same path as the controller."""
+    """Return the loop's dead time beyond the identified model [s]: the hold's half period.
+
+    The computation and transport delay of a realtime loop is in the model's fitted delay
+    already: the experiment answered each sample by the same path as the controller.
+    """
     return 0.5 / options.rate_hz
 
 
@@ -188,8 +196,10 @@ def closed_loop_comparison(*, model, dead_time: float,
 
 
 def _from_first_command(data: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """Cut a step run to start at the sample before the controller's first command (in
-    realtime the driver samples before the controller is up)."""
+    """Cut a step run to start at the sample before the controller's first command.
+
+    In realtime the driver samples before the controller is up.
+    """
     active = np.flatnonzero(data['voltage'] != 0.0)
     first = max(int(active[0]) - 1, 0) if active.size else 0
     cut = {key: value[first:] for key, value in data.items()}
@@ -198,8 +208,10 @@ def _from_first_command(data: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
 
 
 def _sine_setpoint(bag: Path, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The setpoint the experiment commanded, rebuilt from its recorded segment marks, and
-    the mask of the samples inside its segments."""
+    """Rebuild the setpoint the experiment commanded from its recorded segment marks.
+
+    Returns the setpoint at ``t`` and the mask of the samples inside its segments.
+    """
     recording = read_recording(str(bag))
     segments = segments_from_marks(recording.marks)
     absolute = recording.stamp_ns[:t.size] * 1e-9

@@ -521,7 +521,9 @@ def write_handout_page(options: LabOptions, *, results: dict[str, Any], curves: 
                                  title='Q13: velocity sinusoid (lsim)', zoom=None),
                 f'Q13: PI tracking a {fmt(VELOCITY_SINE["frequency"])} rad/s sinusoid; '
                 f'RMS rig − simulation {fmt(sine["rms_difference"] * KW)} rpm')
-    page.text(f'Steady-state amplitude: setpoint {fmt(sine["setpoint_amplitude"] * KW)} rpm, rig '
+    page.text(f'Amplitude over the last period (half the peak-to-peak of raw samples, so the '
+              "rig's includes its noise): setpoint "
+              f'{fmt(sine["setpoint_amplitude"] * KW)} rpm, rig '
               f'{fmt(sine["rig_amplitude"] * KW)} rpm, simulation '
               f'{fmt(sine["simulation_amplitude"] * KW)} rpm.')
 
@@ -635,17 +637,22 @@ def write_handout_page(options: LabOptions, *, results: dict[str, Any], curves: 
                                  title='Q18: position sinusoid, P + Kd (lsim)'),
                 f'Q18: P + Kd tracking the sinusoid; RMS rig − simulation '
                 f'{fmt(s_run["rms_difference"] * DEG)}°')
-    page.text(f'Steady-state amplitude: setpoint {fmt(s_run["setpoint_amplitude"] * DEG)}°, rig '
-              f'{fmt(s_run["rig_amplitude"] * DEG)}°, simulation '
-              f'{fmt(s_run["simulation_amplitude"] * DEG)}°.')
+    page.text('Amplitude over the last period: setpoint '
+              f'{fmt(s_run["setpoint_amplitude"] * DEG)}°, '
+              f'rig {fmt(s_run["rig_amplitude"] * DEG)}°, simulation '
+              f'{fmt(s_run["simulation_amplitude"] * DEG)}°. The sinusoid needs only '
+              f'{fmt(float(np.max(np.abs(s_run["rig_voltage"]))))} V at most, where the '
+              f'{fmt(effects.dead_zone * 1e3)} mV dead zone and the friction take a large share: '
+              'the rig lags the simulation and falls short of its amplitude.')
     page.text(f'Differences: the rig overshoots by {fmt(p_run["rig_metrics"]["overshoot"])} % '
               'with '
               f'P where the model says {fmt(p_run["simulation_metrics"]["overshoot"])} %: the '
               f"loop's {fmt(p_run['dead_time'] * 1e3)} ms dead time (sample-and-hold, "
               'computation, the electrical pole) costs damping (the dash-dot simulation has it). '
-              'Coulomb friction and the dead zone leave the rig a small steady-state error, '
-              f'{fmt(100 * p_run["rig_metrics"]["steady_state_error"])} % with P, that the linear '
-              'model has not.')
+              'Coulomb friction and the dead zone stop the rig short of a perfect return: it '
+              f'rests {fmt(-100 * p_run["rig_metrics"]["steady_state_error"])} % past the '
+              'setpoint '
+              'with P (negative: short of it), an error the linear model has not.')
     page.heading('On the real loop: the dead-time-aware P + Kd on the rig', real_loop=True)
     page.figure(_plot_comparison(r_run, figures / 'q18_position_real_loop.png', zoom=0.25,
                                  title='On the real loop: dead-time-aware P + Kd'),
