@@ -29,7 +29,7 @@ setup(
             'bag-info = pms_ident.bag_info:main',
             'bag-repair = pms_ident.bag_repair:main',
             'identify = pms_ident.identify_cli:main',
-            'lab = pms_ident.lab:main',
+            'lab = pms_ident.lab.main:main',
             'live = pms_ident.live_node:main',
         ],
     },

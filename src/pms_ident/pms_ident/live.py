@@ -22,7 +22,7 @@ import dataclasses
 from collections.abc import Iterable, Mapping, Sequence
 
 from pms_ident.errors import PmsIdentError
-from pms_ident.segments import SEGMENTS_TOPIC
+from pms_ident.segment_marks import SEGMENTS_TOPIC
 
 __all__ = ['RIG_TOPICS', 'RIG_NODES', 'LiveError', 'ChannelPlan', 'GapCounter', 'rig_topics',
            'resolve', 'plan_channels', 'parameter_name', 'split_parameter_name']

@@ -1,0 +1,136 @@
+"""The lab's command line and its run in order: experiments, analysis, report page.
+
+See :mod:`pms_ident.lab` for what the lab does.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import sys
+import time
+from pathlib import Path
+
+from pms_controllers.design import design_controllers
+from pms_controllers.design_output import design_numbers, write_design
+from pms_driver.processes import reserve_domain
+from pms_ident import lab
+from pms_ident.lab import answers
+from pms_ident.lab.analysis import closed_loop_comparison, design_model, \
+    identification_results, loop_delay, open_loop_program_run, table1_validation
+from pms_ident.lab.experiments import POSITION_SINE, POSITION_STEP, setpoint_program, \
+    VELOCITY_SINE, VELOCITY_STEP
+from pms_ident.lab.handout_page import write_handout_page
+from pms_ident.lab.options import LabError, LabOptions
+from pms_ident.lab.runtime import Monitor
+from pms_ident.lab.stages import closed_loop_stage, open_loop_stage
+
+__all__ = ['main', 'run_lab']
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the lab and write the report; exit 0 when the report is complete."""
+    parser = argparse.ArgumentParser(prog='lab', description=lab.__doc__.splitlines()[0])
+    parser.add_argument('--output', default='lab_report', help='report directory')
+    parser.add_argument('--backend', default='sim', choices=('sim', 'serial'),
+                        help='sim: lockstep virtual PMS; serial: a bridge (or the emulator)')
+    parser.add_argument('--preset', default='virtual_pms', choices=('virtual_pms', 'ideal'))
+    parser.add_argument('--rate', type=float, default=1000.0, help='sample rate [Hz]')
+    parser.add_argument('--serial-port', default='', help='bridge device for --backend serial')
+    parser.add_argument('--quick', action='store_true', help='shorter experiments (CI)')
+    parser.add_argument('--seed', type=int, default=1, help='simulator noise seed')
+    args = parser.parse_args(argv)
+    if args.backend == 'serial' and not args.serial_port:
+        parser.error('--backend serial needs --serial-port')
+    options = LabOptions(output=args.output, backend=args.backend, preset=args.preset,
+                         rate_hz=args.rate, quick=args.quick, serial_port=args.serial_port,
+                         seed=args.seed)
+    started = time.monotonic()
+    try:
+        with reserve_domain(first=101 - 30, last=100) as domain:
+            env = {**os.environ, 'ROS_DOMAIN_ID': str(domain),
+                   'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', 'PYTHONUNBUFFERED': '1'}
+            print(f'lab: ROS domain {domain}, backend {options.backend}'
+                  f'{" (" + options.preset + ", lockstep)" if options.lockstep else ""}, '
+                  f'{options.rate_hz:g} Hz, report in {options.output}/', flush=True)
+            page = run_lab(options, env=env, domain=domain)
+    except KeyboardInterrupt:
+        print('\nlab: interrupted; every process it started has been stopped', file=sys.stderr)
+        return 130
+    except LabError as error:
+        print(f'lab: error: {error}', file=sys.stderr)
+        return 1
+    print(f'lab: done in {time.monotonic() - started:.0f} s; report: {page.resolve()}')
+    return 0
+
+
+def run_lab(options: LabOptions, *, env: dict, domain: int) -> Path:
+    """Run every stage, analyse, and write the report; return the page's path."""
+    out = options.output
+    out.mkdir(parents=True, exist_ok=True)
+    if (out / 'logs').exists():
+        shutil.rmtree(out / 'logs')
+    print('Q1-Q4 modelling', flush=True)
+    results, curves = answers.modelling()
+    monitor = Monitor(domain)
+    try:
+        open_loop = open_loop_stage(options, env=env, monitor=monitor)
+        identification, agreement = identification_results(options, open_loop)
+        print(f'  identified: {identification.summary()}', flush=True)
+        print('Q10-Q12, Q14-Q17 design', flush=True)
+        model = design_model(identification.models)
+        velocity, velocity_curves, pi_gains = answers.velocity_design(
+            model, sample_time=1.0 / options.rate_hz)
+        position, position_curves, p_gains, kd_gains = answers.position_design(model)
+        results.update(velocity, **position)
+        curves.update(velocity_curves, **position_curves)
+        design = design_controllers(model=model, sample_time=1.0 / options.rate_hz,
+                                    loop_delay=loop_delay(options))
+        write_design(design, output=out / 'gains')
+        velocity_file = out / 'gains' / 'velocity_controller.yaml'
+        position_file = out / 'gains' / 'position_controller.yaml'
+        pi = {'p': pi_gains.p, 'i': pi_gains.i, 'setpoint_weight': 1.0}
+        handout_p = {'p': p_gains.p, 'd': 0.0}
+        handout_kd = {'p': kd_gains.p, 'd': kd_gains.d}
+        stages = {  # name: (loop, parameter file, overrides, step duration [s] or program)
+            'velocity_step': ('velocity', velocity_file, {**pi, 'setpoint': VELOCITY_STEP},
+                              0.4),
+            'velocity_sine': ('velocity', velocity_file, pi, VELOCITY_SINE),
+            'position_p': ('position', position_file, {**handout_p, 'setpoint': POSITION_STEP},
+                           0.5),
+            'position_tachometer': ('position', position_file,
+                                    {**handout_kd, 'setpoint': POSITION_STEP}, 0.5),
+            'position_sine': ('position', position_file, handout_kd, POSITION_SINE),
+            'position_real_loop': ('position', position_file, {'setpoint': POSITION_STEP},
+                                   0.5),
+        }
+        runs = {}
+        for name, (loop, params_file, overrides, what) in stages.items():
+            sine = isinstance(what, dict)
+            runs[name] = closed_loop_stage(
+                options, name, env=env, monitor=monitor, loop=loop, params_file=params_file,
+                overrides=overrides, duration=0.0 if sine else what,
+                program=setpoint_program(options, name, sine=what) if sine else None)
+    finally:
+        monitor.close()
+    real_loop = design.position.tachometer_gains
+    cases = {'velocity_step': ('velocity', pi_gains, runs['velocity_step'], VELOCITY_STEP),
+             'velocity_sine': ('velocity', pi_gains, runs['velocity_sine'], VELOCITY_SINE),
+             'position_p': ('position', p_gains, runs['position_p'], POSITION_STEP),
+             'position_tachometer': ('position', kd_gains, runs['position_tachometer'],
+                                     POSITION_STEP),
+             'position_sine': ('position', kd_gains, runs['position_sine'], POSITION_SINE),
+             'position_real_loop': ('position', real_loop, runs['position_real_loop'],
+                                    POSITION_STEP)}
+    comparison = closed_loop_comparison(model=model, dead_time=design.velocity_pi.dead_time,
+                                        cases=cases)
+    return write_handout_page(
+        options, results=results, curves=curves, open_loop=open_loop,
+        program=open_loop_program_run(open_loop['program']), identification=identification,
+        agreement=agreement, table1=table1_validation(identification), design=design,
+        design_numbers=design_numbers(design), comparison=comparison)
+
+
+if __name__ == '__main__':
+    sys.exit(main())
