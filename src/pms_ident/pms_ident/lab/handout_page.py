@@ -69,6 +69,19 @@ def _plot_comparison(entry: dict[str, Any], path: Path, *, title: str,
     return _save(figure, path)
 
 
+def _fit_rows(identification, validations: dict) -> list[list[Any]]:
+    """Return a row per identification method: k, τ, delay and its fits (Q7, Q9 tables)."""
+    rows = []
+    for method in identification.methods:
+        model = method.model
+        rows.append([method.method, model.k_rpm_per_volt if model else method.error,
+                     model.tau * 1e3 if model else None, model.delay * 1e3 if model else None,
+                     validations[method.method].fit_percent
+                     if method.method in validations else None,
+                     method.record.fit_percent if method.record is not None else None])
+    return rows
+
+
 def _plot_open_loop(t, y, path: Path, *, ylabel: str, title: str, zoom: float) -> Path:
     """Plot a step response over the whole horizon and its transient zoomed."""
     figure = Figure(figsize=(9, 3.8))
@@ -368,14 +381,15 @@ def write_handout_page(options: LabOptions, *, results: dict[str, Any], curves: 
                     f'{fmt(effects.amplifier_limit)} V of the 24 V asked, so the 2.5 V step '
                     'settles lower than any linear model of the smaller steps predicts.')
     page.heading('On the real loop: the other fits', real_loop=True)
-    rows = [[method.method, method.model.k_rpm_per_volt if method.model else None,
-             method.model.tau * 1e3 if method.model else None,
-             method.model.delay * 1e3 if method.model else None,
-             validations[method.method].fit_percent if method.method in validations else None]
-            for method in identification.methods]
-    rows.append(['output_error (whole record) — reserved: added to '
-                 'pms_ident.identification by another change', None, None, None, None])
-    page.table(['method', 'k [rpm/V]', 'τ [ms]', 'delay [ms]', 'fit on 2.5 V step [%]'], rows)
+    page.text("Beside the handout's log-slope method: a least-squares step fit with dead time "
+              '(step_nonlinear), the frequency fit, and output_error, which fits k, τ, the dead '
+              'time and the initial output of k e^(−sθ)/(τ s + 1) to the whole recording by '
+              'simulating the recorded input (any excitation: the same fit identifies a '
+              'third-party recording with no segment marks).')
+    page.table(['method', 'k [rpm/V]', 'τ [ms]', 'delay [ms]', 'fit on 2.5 V step [%]',
+                'fit on the whole record [%]'], _fit_rows(identification, validations))
+    if identification.recommended:
+        page.note(f'Recommended: {identification.recommended} ({identification.recommendation}).')
 
     freq = identification.frequency
     q8 = ({'frequency': {'value': freq.frequency, 'unit': 'rad/s'},
@@ -421,6 +435,11 @@ def write_handout_page(options: LabOptions, *, results: dict[str, Any], curves: 
                     f'{fmt(effects.dead_zone * 1e3)} mV dead zone and the Coulomb friction (which '
                     'changes sign with the motion) take a larger share of the fundamental than '
                     'they take of a steady step.')
+
+    if 'frequency' in validations:
+        page.heading('On the real loop: every identified model on the same step', real_loop=True)
+        page.table(['method', 'k [rpm/V]', 'τ [ms]', 'delay [ms]', 'fit on 2.5 V step [%]',
+                    'fit on the whole record [%]'], _fit_rows(identification, validations))
 
     # ---- Q10-Q13 velocity control ----------------------------------------------------------
     q = results['Q10']

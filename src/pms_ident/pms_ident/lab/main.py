@@ -12,9 +12,10 @@ import sys
 import time
 from pathlib import Path
 
+from ament_index_python.packages import get_package_share_directory
 from pms_controllers.design import design_controllers
 from pms_controllers.design_output import design_numbers, write_design
-from pms_driver.processes import reserve_domain
+from pms_driver.processes import NodeProcess, reserve_domain, ros_arguments
 from pms_ident import lab
 from pms_ident.lab import answers
 from pms_ident.lab.analysis import closed_loop_comparison, design_model, \
@@ -40,6 +41,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--serial-port', default='', help='bridge device for --backend serial')
     parser.add_argument('--quick', action='store_true', help='shorter experiments (CI)')
     parser.add_argument('--seed', type=int, default=1, help='simulator noise seed')
+    parser.add_argument('--live', action='store_true',
+                        help='serve the live view (Foxglove WebSocket) of the running lab')
+    parser.add_argument('--live-port', type=int, default=8765, help='port of the live view')
     args = parser.parse_args(argv)
     if args.backend == 'serial' and not args.serial_port:
         parser.error('--backend serial needs --serial-port')
@@ -54,7 +58,12 @@ def main(argv: list[str] | None = None) -> int:
             print(f'lab: ROS domain {domain}, backend {options.backend}'
                   f'{" (" + options.preset + ", lockstep)" if options.lockstep else ""}, '
                   f'{options.rate_hz:g} Hz, report in {options.output}/', flush=True)
-            page = run_lab(options, env=env, domain=domain)
+            live = _start_live(options, env=env, port=args.live_port) if args.live else None
+            try:
+                page = run_lab(options, env=env, domain=domain)
+            finally:
+                if live is not None:
+                    live.stop()
     except KeyboardInterrupt:
         print('\nlab: interrupted; every process it started has been stopped', file=sys.stderr)
         return 130
@@ -63,6 +72,17 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     print(f'lab: done in {time.monotonic() - started:.0f} s; report: {page.resolve()}')
     return 0
+
+
+def _start_live(options: LabOptions, *, env: dict, port: int) -> NodeProcess:
+    """Start ``pms_ident live`` in the lab's domain for the whole run (``--live``)."""
+    options.output.mkdir(parents=True, exist_ok=True)
+    live = NodeProcess('pms_ident', 'live', ros_arguments(parameters={'port': port}), env=env,
+                       log_path=options.output / 'live.log')
+    layout = Path(get_package_share_directory('pms_ident')) / 'config' / 'pms_lab.json'
+    print(f'lab: live view at ws://localhost:{port} (Foxglove: open connection, Foxglove '
+          f'WebSocket; layout {layout}); its log is {options.output}/live.log', flush=True)
+    return live
 
 
 def run_lab(options: LabOptions, *, env: dict, domain: int) -> Path:
