@@ -53,13 +53,14 @@ from pms_driver import interface
 rclpy.init()
 node = rclpy.create_node('flood')
 pub = node.create_publisher(Float64, interface.VOLTAGE_COMMAND, interface.COMMAND_QOS)
-rate, seconds = float(sys.argv[1]), float(sys.argv[2])
+rate, seconds, publish = float(sys.argv[1]), float(sys.argv[2]), sys.argv[3] == 'flood'
 msg, sent, start = Float64(data=0.0), 0, time.perf_counter()
 print('ready', flush=True)
 try:
     while (elapsed := time.perf_counter() - start) < seconds:
         if sent < rate * elapsed:
-            pub.publish(msg)
+            if publish:  # a hog spins the same loop without publishing
+                pub.publish(msg)
             sent += 1
     print(f'{sent / elapsed:.0f}', flush=True)
 except KeyboardInterrupt:
@@ -162,11 +163,13 @@ def lockstep_rate(domain, count):
         _stop(driver)
 
 
-def realtime_jitter(domain, rate_hz, seconds, *, flood=0.0):
+def realtime_jitter(domain, rate_hz, seconds, *, flood=0.0, load='flood'):
     """|stamp interval - period| percentiles [us] of the realtime driver at rate_hz.
 
     With ``flood`` > 0 another process publishes voltage_command at up to that rate [1/s]
-    for the whole measurement. Returns p50, p99, max, overruns (and the flood's rate).
+    for the whole measurement (``load='flood'``), or spins the same loop on a core without
+    publishing (``load='hog'``: the flood's CPU cost alone, for a fair comparison on a
+    2-core machine). Returns p50, p99, max, overruns (and the flood's rate).
     """
     from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import JointState
@@ -175,8 +178,8 @@ def realtime_jitter(domain, rate_hz, seconds, *, flood=0.0):
                               'single_commander': False})
     flooder = None
     if flood:
-        flooder = subprocess.Popen([sys.executable, '-c', FLOOD, str(flood), str(seconds + 3)],
-                                   env=_env(domain), stdout=subprocess.PIPE, text=True)
+        flooder = subprocess.Popen([sys.executable, '-c', FLOOD, str(flood), str(seconds + 3),
+                                    load], env=_env(domain), stdout=subprocess.PIPE, text=True)
         assert flooder.stdout.readline().strip() == 'ready'
     try:
         rclpy, context, node, executor = _probe(domain, 'events')
@@ -228,16 +231,23 @@ def main():
               f'max {worst:.0f} us (median of {args.runs} runs); overruns per run: '
               f'{", ".join(r[3] for r in runs)}')
     quiet = [realtime_jitter(args.domain, 1000, 5.0) for _ in range(args.runs)]
+    hogged = [realtime_jitter(args.domain, 1000, 5.0, flood=50_000.0, load='hog')
+              for _ in range(args.runs)]
     flooded = [realtime_jitter(args.domain, 1000, 5.0, flood=50_000.0)
                for _ in range(args.runs)]
-    for name, runs in (('without flood', quiet), ('with flood', flooded)):
+    for name, runs in (('without flood', quiet), ('beside a CPU hog', hogged),
+                       ('with flood', flooded)):
         p99, worst = (statistics.median(r[i] for r in runs) for i in (1, 2))
         rates = f' (flood achieved {", ".join(r[4] for r in runs)} /s)' if runs[0][4] else ''
         print(f'realtime 1 kHz {name}: p99 {p99:.0f} us, max {worst:.0f} us, overruns '
               f'{", ".join(r[3] for r in runs)}{rates}')
-    ratio = (statistics.median(int(r[3]) for r in flooded)
-             / max(1, statistics.median(int(r[3]) for r in quiet)))
-    print(f'overruns with / without flood (medians): {ratio:.2f} (goal <= 2)')
+
+    def overruns(runs):
+        return max(1.0, statistics.median(int(r[3]) for r in runs))
+
+    print(f'overruns with / without flood (medians): {overruns(flooded) / overruns(quiet):.2f}'
+          f' (goal <= 2); with flood / beside the same CPU hog: '
+          f'{overruns(flooded) / overruns(hogged):.2f}')
 
 
 if __name__ == '__main__':

@@ -9,18 +9,19 @@ Time modes
 ----------
 ``realtime``: a dedicated thread ticks at ``rate_hz`` on absolute deadlines (no drift); a
 tick that starts a whole period late is an overrun and is counted, the schedule skips
-ahead. Only that thread touches the device: the command callback just hands the newest
-command over (:class:`~pms_driver.safety.CommandGate`) and wakes the thread, which applies
-the first command of each period as soon as it arrives (a hardware DAC changes then; the
-sim backend holds it over the whole interval that ends at the next tick) and any later
-one at the next tick, newest wins. So a flood of commands from any node on the domain
-costs the tick at most one extra apply per period; it is counted (``command_rate_hz``,
-``commands_superseded``) and reported as WARN above four commands per sample. The
-interpreter's thread switch interval is cut to 0.2 ms so that a busy executor thread
-cannot hold the timing thread off for the default 5 ms. The watchdog is checked at every
-tick. A sample the device misses (``SampleMissed``) is counted and not
-published, and the command stays; any other device error is a fault: 0 V, the command
-forgotten until a new one, reconnection left to the backend.
+ahead. Only that thread touches the device, and it reads the commands itself
+(:class:`~pms_driver.command_reader.CommandReader`: keep last 1, its own wait set, no
+executor callback): it applies the first command of each period as soon as it arrives (a
+hardware DAC changes then; the sim backend holds it over the whole interval that ends at
+the next tick) and the newest one at the next tick. So a flood of commands from any node
+on the domain costs the tick at most two takes per period; it is counted from the
+writers' sequence numbers (``command_rate_hz``, ``commands_superseded``) and reported as
+WARN above four commands per sample. The interpreter's thread switch interval is cut to
+0.2 ms so that the executor thread (services, parameters, diagnostics) cannot hold the
+timing thread off for the default 5 ms. The watchdog is checked at every tick. A sample
+the device misses (``SampleMissed``) is counted and not published, and the command stays;
+any other device error is a fault: 0 V, the command forgotten until a new one,
+reconnection left to the backend.
 ``lockstep`` (sim only): publish sample k and /clock, wait for the command answering it
 (or ``lockstep_timeout`` of wall time), integrate one period, repeat; runs as fast as the
 answering node. Sample 0 goes out once ``voltage_command`` has a publisher and
@@ -59,6 +60,7 @@ from std_srvs.srv import SetBool, Trigger
 
 from pms_driver import interface
 from pms_driver.backend import Backend, Sample
+from pms_driver.command_reader import CommandReader
 from pms_driver.comedi_backend import ComediBackend
 from pms_driver.errors import BackendError, DriverError, SampleMissed
 from pms_driver.node_tools import (MessageInfoCallback, Param, ParameterBinding, StartupError,
@@ -217,12 +219,14 @@ class DriverNode(Node):
             raise StartupError(str(error)) from None
         self._gate = CommandGate(self._limits(values), now=0.0)
         self._commanders = CommanderMonitor(window=values['commander_window'])
-        self._command_ready = threading.Event()  # realtime: wakes the timing thread
         self._sample_pub = self.create_publisher(JointState, interface.JOINT_STATES,
                                                  interface.SAMPLE_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self.create_subscription(Float64, interface.VOLTAGE_COMMAND,
-                                 MessageInfoCallback(self._on_command), interface.COMMAND_QOS)
+        if self._lockstep:
+            self.create_subscription(Float64, interface.VOLTAGE_COMMAND,
+                                     MessageInfoCallback(self._on_command), interface.COMMAND_QOS)
+        else:
+            self._commands = CommandReader(self)
         self.create_service(SetBool, '~/enable', self._on_enable)
         self.create_service(Trigger, '~/reset', self._on_reset)
         self._published = 0
@@ -326,27 +330,29 @@ class DriverNode(Node):
         return self._time_ns * 1e-9 if self._lockstep else time.monotonic()
 
     def _on_command(self, msg: Float64, info: dict) -> None:
-        now = self._now()
-        if self._params['single_commander']:
-            conflict = self._commanders.observe(info['publication_sequence_number'], now=now)
-            if conflict != self._gate.conflict:
-                self._gate.conflict = conflict
-                self._log_commanders(conflict)
-        if not self._gate.offer(msg.data, now=now):
-            self.get_logger().warning(f'refused non-finite voltage_command {msg.data}',
-                                      throttle_duration_sec=1.0)
-        # in lockstep a refused command still answers the sample: the held one is kept;
-        # in a conflict only the first writer's commands step (two answers to every sample
-        # would step twice per sample and double the traffic every sample)
-        if self._gate.conflict and not self._commanders.from_first_writer:
+        """Take a lockstep command: the answer to the sample awaited."""
+        first = self._receive(msg.data, info['publication_sequence_number'])
+        # a refused command still answers the sample (the held one is kept); in a conflict
+        # only the first writer's commands step (two answers to every sample would step
+        # twice per sample and double the traffic every sample)
+        if not first:
             return
-        if self._lockstep:
-            if self._awaiting:
-                self._advance_lockstep()
-            elif self._sample_zero_sent:
-                self._sample_zero_answered = True
-        else:
-            self._command_ready.set()  # the timing thread applies it
+        if self._awaiting:
+            self._advance_lockstep()
+        elif self._sample_zero_sent:
+            self._sample_zero_answered = True
+
+    def _receive(self, voltage: float, sequence: int) -> bool:
+        """Offer a command to the gate; return False if it came from a second commander."""
+        now = self._now()
+        conflict = self._commanders.observe(sequence, now=now)
+        if self._params['single_commander'] and conflict != self._gate.conflict:
+            self._gate.conflict = conflict
+            self._log_commanders(conflict)
+        if not self._gate.offer(voltage, now=now):
+            self.get_logger().warning(f'refused non-finite voltage_command {voltage}',
+                                      throttle_duration_sec=1.0)
+        return not self._gate.conflict or self._commanders.from_first_writer
 
     def _commander_names(self) -> str:
         infos = self.get_publishers_info_by_topic(
@@ -470,7 +476,7 @@ class DriverNode(Node):
                 self._samples_to_skip -= 1
             else:
                 self._publish_realtime(self._sample)
-            self._command_ready.clear()  # a command from now on is the answer to this sample
+            self._take_command()  # the newest command so far, held from this tick on
             self._apply_realtime(self._gate.select(now=self._now()))
 
     def _apply_commands_until(self, deadline: int) -> None:
@@ -478,12 +484,18 @@ class DriverNode(Node):
 
         Later commands of the period wait for the tick (newest wins).
         """
-        remaining = deadline - time.monotonic_ns()
-        if remaining > 0 and self._command_ready.wait(remaining * 1e-9):
+        received = self._commands.wait(deadline - time.monotonic_ns())
+        if received is not None:
+            self._receive(*received)
             self._apply_realtime(self._gate.select(now=self._now()))
             remaining = deadline - time.monotonic_ns()
             if remaining > 0:
                 time.sleep(remaining * 1e-9)
+
+    def _take_command(self) -> None:
+        received = self._commands.take()
+        if received is not None:
+            self._receive(*received)
 
     def _publish_realtime(self, sample: Sample) -> None:
         self._time_ns = self.get_clock().now().nanoseconds
@@ -521,8 +533,9 @@ class DriverNode(Node):
         then, count, commands = self._diag_mark
         elapsed = now - then if now > then else math.inf
         rate = (self._published - count) / elapsed
-        command_rate = (gate.commands + gate.rejected - commands) / elapsed
-        self._diag_mark = (now, self._published, gate.commands + gate.rejected)
+        sent = gate.commands + gate.rejected + self._commanders.skipped
+        command_rate = (sent - commands) / elapsed
+        self._diag_mark = (now, self._published, sent)
         state = self._backend.state()
         new_faults = self._faults - self._faults_reported
         self._faults_reported = self._faults
@@ -556,7 +569,8 @@ class DriverNode(Node):
             'overruns': self._overruns, 'watchdog_trips': gate.watchdog_trips,
             'saturated_commands': gate.saturated, 'rejected_commands': gate.rejected,
             'commands': gate.commands, 'command_rate_hz': round(command_rate, 1),
-            'commands_superseded': gate.superseded, 'commander_conflict': gate.conflict,
+            'commands_superseded': gate.superseded + self._commanders.skipped,
+            'commander_conflict': gate.conflict,
             'lockstep_timeouts': self._lockstep_timeouts,
             'faults': self._faults, 'last_fault': self._last_fault,
             'missed_samples': self._missed_samples, 'enabled': gate.enabled,
@@ -575,6 +589,7 @@ class DriverNode(Node):
         self._running = False
         if hasattr(self, '_thread'):
             self._thread.join(timeout=1.0)
+            self._commands.close()
         try:
             self._backend.apply(0.0)
             self._backend.close()

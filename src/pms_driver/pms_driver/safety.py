@@ -148,6 +148,8 @@ class CommanderMonitor:
         self.window = window
         self._streams: list[_Stream] = []
         self._last_stream: _Stream | None = None
+        #: messages a writer numbered that never arrived here (dropped by a keep-last reader)
+        self.skipped = 0
 
     @property
     def from_first_writer(self) -> bool:
@@ -166,6 +168,7 @@ class CommanderMonitor:
         below = [s for s in self._streams if s.sequence < sequence]
         if below:
             stream = max(below, key=lambda s: s.sequence)
+            self.skipped += sequence - stream.sequence - 1
             stream.sequence, stream.last = sequence, now
         else:
             stream = _Stream(sequence, now, now)
