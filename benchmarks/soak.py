@@ -5,7 +5,8 @@ holds the velocity loop at a setpoint with the shipped gains, and prints every 3
 resident memory of each process, the driver's overruns and the sample gaps so far. At the
 end it stops everything (SIGINT, then SIGKILL), reads the bag and prints:
 
-- RSS growth of each process from the first report to the last [MB] (goal < 5 MB);
+- RSS growth of each process from the first report with samples flowing to the last [MB]
+  (goal < 5 MB);
 - sample gaps over 5 ms (count, largest) in what this listener received;
 - the loop's excursion: the speed averaged over one tachometer ripple period, its largest
   distance above the setpoint after the start-up transient [%] (goal: within the PI
@@ -101,7 +102,10 @@ def main():
                     for name, process in processes.items():
                         if process.poll() is not None:
                             sys.exit(f'{name} exited with {process.poll()}: see {work}')
-                        memory[name].append(rss_mb(process.pid))
+                        if stamps:  # start-up (imports) is over
+                            memory[name].append(rss_mb(process.pid))
+                    if not stamps:
+                        continue
                     gaps = np.count_nonzero(np.diff(stamps) > 5_000_000) if stamps else 0
                     print(f'{time.monotonic() - start:6.0f} s: samples {len(stamps)}, gaps > 5 ms '
                           f'{gaps}, overruns {diagnostics.get("overruns", "?")}, RSS MB '

@@ -41,6 +41,7 @@ nav a { margin-right: 0.6rem; }
   body { max-width: none; margin: 0; font-size: 10.5pt; }
   nav { display: none; }
   section.group { break-before: page; }
+  section.group:first-of-type { break-before: auto; }
   figure, table, .eq { break-inside: avoid; }
   h2, h3 { break-after: avoid; }
   figure img { max-height: 22cm; border: none; }
