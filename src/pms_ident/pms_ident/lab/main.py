@@ -15,6 +15,7 @@ from pathlib import Path
 from ament_index_python.packages import get_package_share_directory
 from pms_controllers.design import design_controllers
 from pms_controllers.design_output import design_numbers, write_design
+from pms_driver.node_tools import default_to_local_discovery
 from pms_driver.processes import NodeProcess, reserve_domain, ros_arguments
 from pms_ident import lab
 from pms_ident.lab import answers
@@ -51,6 +52,7 @@ def main(argv: list[str] | None = None) -> int:
                          rate_hz=args.rate, quick=args.quick, serial_port=args.serial_port,
                          seed=args.seed)
     started = time.monotonic()
+    print(f'lab: {default_to_local_discovery()}', flush=True)  # the lab's own monitor node too
     try:
         with reserve_domain(first=101 - 30, last=100) as domain:
             env = {**os.environ, 'ROS_DOMAIN_ID': str(domain),
