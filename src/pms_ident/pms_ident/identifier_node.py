@@ -26,7 +26,9 @@ driver's ``pms_motor``, else the first); ``input_topic`` names a std_msgs/Float6
 [V] when the JointState has no effort (each value held from its receive time on the
 node's clock until the next, :func:`pms_ident.identification.recordings.hold_commands`;
 that clock must be the one that stamps joint_states, e.g. both ROS time under
-``use_sim_time``).
+``use_sim_time``). A JointState with an empty ``velocity`` is identified from its
+``position``, differentiated at identification time as the ``identify`` tool does
+(:func:`pms_ident.identification.recordings.speed_from_position`).
 
 Subscription QoS: ``joint_states`` reliable, keep last 100000 (25 s at the lockstep
 driver's ~4000 samples/s), so nothing is lost while an identification blocks the executor
@@ -55,7 +57,7 @@ from pms_ident import pipeline
 from pms_ident.errors import PmsIdentError
 from pms_ident.excitation import MAX_VOLTAGE
 from pms_ident.experiment_node import SEGMENTS_QOS
-from pms_ident.identification.recordings import hold_commands
+from pms_ident.identification.recordings import hold_commands, speed_from_position
 from pms_ident.segment_marks import SEGMENTS_TOPIC, SegmentFormatError, decode_mark
 from pms_sim.errors import PmsSimError
 
@@ -88,14 +90,15 @@ _IDENTIFYING_KINDS = ('step', 'sine')
 class IdentifierNode(Node):
     """Buffers joint_states and marks; identifies on request or at segment ends."""
 
-    def __init__(self) -> None:
-        super().__init__('identifier')
+    def __init__(self, **kwargs) -> None:
+        super().__init__('identifier', **kwargs)
         self._params = ParameterBinding(self, IDENTIFIER_PARAMS)
         self._buffer = pipeline.SampleBuffer()
         self._marks = []
         self._request_answer: tuple[tuple, tuple[bool, str]] | None = None  # (data key, answer)
         self._pending_end: float | None = None
         self._rejected = 0
+        self._from_position = False  # the recording's y is the position: no velocity sent
         self._samples = self.create_subscription(
             JointState, interface.JOINT_STATES, self._on_sample, IDENTIFIER_SAMPLE_QOS)
         self.create_subscription(String, SEGMENTS_TOPIC, self._on_mark, SEGMENTS_QOS)
@@ -116,13 +119,15 @@ class IdentifierNode(Node):
         self._commands[1].append(msg.data)
 
     def _read(self, msg: JointState) -> tuple[float, float] | None:
-        """Return (u [V], y [rad/s]) of the joint, None without a finite sample."""
+        """Return (u [V], y [rad/s, or rad without velocity]) of the joint, or None."""
         names = list(msg.name)
         joint = self._params['joint']
         index = names.index(joint) if joint in names else 0
         from_topic = bool(self._params['input_topic'])
+        if len(self._buffer) == 0:
+            self._from_position = len(msg.velocity) == 0 and len(msg.position) > index
         try:
-            y = msg.velocity[index]
+            y = msg.position[index] if self._from_position else msg.velocity[index]
             u = math.nan if from_topic else msg.effort[index]
         except IndexError:
             return None
@@ -184,6 +189,9 @@ class IdentifierNode(Node):
             marks=self._marks, name=f'{self._samples.topic_name} received by '
             f'{self.get_fully_qualified_name()}')
         try:
+            if self._from_position:
+                recording = dataclasses.replace(recording, y=speed_from_position(
+                    t=recording.t, position=recording.y))
             if self._params['input_topic']:
                 covered, u = hold_commands(sample_ns=recording.stamp_ns,
                                            command_ns=np.array(self._commands[0]),
