@@ -19,9 +19,9 @@ i e dt depends on it, so a wrong hint costs one sample's worth of integral).
 Late and lost samples: the integral advances by at most ``max_integration_periods``
 sample periods of error per sample, and an interval longer than ``max_gap_periods``
 periods (the driver was descheduled, the bridge stalled, the link was lost) is a gap: the
-integral does not advance over it (and restarts from 0 when the sample's ``effort`` shows
-that the driver did not hold this controller's last command over the gap, e.g. its
-watchdog drove 0 V) and the derivative restarts (:class:`~pms_controllers.pid.GapLimits`);
+integral does not advance over it, the output restarts bumplessly from the voltage the
+sample reports as applied (its ``effort``: the held command, or 0 V once the driver's
+watchdog tripped) and the derivative restarts (:class:`~pms_controllers.pid.GapLimits`);
 ``~/state`` counts the gaps. The period is the ``sample_period`` parameter, so set it to
 the driver's (the launch files and the lab do); the node warns once when the samples come
 at a clearly different rate.

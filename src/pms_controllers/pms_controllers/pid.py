@@ -33,10 +33,6 @@ from pms_controllers.errors import GainsError, InputError
 
 __all__ = ['ANTIWINDUP_STRATEGIES', 'GapLimits', 'PidGains', 'PidState', 'Pid']
 
-#: Largest difference [V] between the last output and the applied voltage reported for the
-#: same interval that still means "the plant got the last output" (the DAC resolution).
-_APPLIED_TOLERANCE = 1e-3
-
 #: Accepted values of ``PidGains.antiwindup_strategy`` (the ros2_controllers names).
 ANTIWINDUP_STRATEGIES = ('back_calculation', 'conditional_integration', 'none')
 
@@ -147,12 +143,15 @@ class GapLimits:
     rad/s) become a step of the integral worth tens of normal samples, and the loop
     overshoots by 20-30 %. So the integral advances by at most ``max_integration_dt`` of
     error per sample, and an interval longer than ``max_sample_gap`` is a gap: the
-    integral does not advance over it, and the derivative restarts from this sample. The
-    integral keeps its value (the voltage that held the loop before the gap) while the
-    plant got the last output over the gap; when the step is told that the plant received
-    something else (``applied``: the driver's watchdog dropped to 0 V, it was disabled),
-    the motor has coasted away from that operating point and the integral restarts from
-    0, as at start-up: the loop then recovers as the designed step response does.
+    integral does not advance over it, and the derivative restarts from this sample. When
+    the step is told the voltage the plant received over the gap (``applied``: the driver
+    held the last command, or its watchdog dropped to 0 V), the controller restarts
+    bumplessly from it, as after enable: its output continues from what the plant got and
+    the integral takes over from there. A restart of the integral from 0 instead (as at
+    start-up) commands p (b r - y) < 0 V at once when the motor runs above b r: in a
+    15-minute realtime soak on a loaded machine that reversed the motor (-410 rad/s) after
+    gaps whose effort was merely a late command. Without ``applied`` the integral keeps its
+    value.
 
     Parameters
     ----------
@@ -400,8 +399,8 @@ class Pid:
             given, the derivative uses it instead of a difference quotient of y.
         applied : float, optional
             The voltage the plant received over the interval that ends now [V] (the
-            driver's joint_states effort); after a gap over which it differs from the last
-            output, the integral restarts from 0.
+            driver's joint_states effort); after a gap the controller restarts bumplessly
+            from it.
 
         Returns
         -------
@@ -430,8 +429,8 @@ class Pid:
         if gap:
             self._sample_gaps += 1
             self._last = None  # the derivative restarts from this sample
-            if applied is not None and abs(applied - self._state.output) > _APPLIED_TOLERANCE:
-                self._integral = 0.0  # the plant was not driven by this law: a fresh start
+            if applied is not None and self._enabled:
+                self._start_output = float(applied)  # bumpless from what the plant got
         h = min(dt, self._gap_limits.max_integration_dt)
         r, y = float(setpoint), float(measurement)
         error = r - y

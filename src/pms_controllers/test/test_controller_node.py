@@ -310,15 +310,15 @@ def test_gap_limits_follow_the_sample_period(make_node):
     assert not result.successful and 'max_integration_periods' in result.reason
 
 
-def test_a_gap_freezes_the_integral_and_is_counted(make_node):
+def test_a_gap_restarts_from_the_applied_voltage_and_is_counted(make_node):
     harness = make_node('velocity', setpoint=50.0, **PI)
     for k in range(5):
         harness.send(k, velocity=40.0)
-    before = harness.states[-1][COLUMN['i_term']]
-    # 51 periods later, a gap over which the driver held the last command
-    harness.send(5 + 50, velocity=45.0, effort=harness.commands[-1])
+    # 51 periods later, a gap over which the driver held 0.3 V: a bumpless restart from it
+    assert harness.send(5 + 50, velocity=45.0, effort=0.3) == pytest.approx(0.3)
     state = harness.states[-1]
-    assert state[COLUMN['sample_gaps']] == 1.0 and state[COLUMN['i_term']] == before
+    assert state[COLUMN['sample_gaps']] == 1.0 and not state[COLUMN['integrating']]
+    before = state[COLUMN['i_term']]
     harness.send(5 + 50 + 3, velocity=45.0, effort=harness.commands[-1])  # 2 of 3 periods
     assert harness.states[-1][COLUMN['i_term']] - before == pytest.approx(
         PI['i'] * 5.0 * 2 * DT)

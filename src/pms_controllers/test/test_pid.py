@@ -342,14 +342,17 @@ def test_invalid_gap_limits_name_the_field(field, value):
         Pid(PidGains(), gap_limits=GapLimits(**{field: value}))
 
 
-def test_after_a_gap_without_the_last_output_the_integral_restarts():
+def test_after_a_gap_the_output_restarts_from_the_applied_voltage():
     gaps = GapLimits(max_integration_dt=0.002, max_sample_gap=0.01)
-    held, dropped = (Pid(PidGains(p=0.01, i=2.0), gap_limits=gaps) for _ in range(2))
+    held, dropped = (Pid(PidGains(p=0.01, i=2.0, setpoint_weight=0.667), gap_limits=gaps)
+                     for _ in range(2))
     for pid in (held, dropped):
         for _ in range(20):
             pid.step(100.0, 99.0, 0.001)
-    integral = held.state.i_term
-    held.step(100.0, 98.0, 0.2, applied=held.output)  # the driver held the last output
-    assert held.state.i_term == integral
-    dropped.step(100.0, 40.0, 0.2, applied=0.0)  # its watchdog drove 0 V: start afresh
-    assert dropped.state.i_term == 0.0 and dropped.output == pytest.approx(0.01 * 60.0)
+    # the driver held a command (here an older one, its answer was late): no jump from it,
+    # although p (b r - y) alone would be -0.33 V
+    assert held.step(100.0, 100.0, 0.2, applied=0.55) == pytest.approx(0.55)
+    assert held.state.gap and not held.state.integrating
+    # its watchdog drove 0 V over the gap: start from 0 V, then integrate up again
+    assert dropped.step(100.0, 40.0, 0.2, applied=0.0) == pytest.approx(0.0)
+    assert dropped.step(100.0, 40.0, 0.001, applied=0.0) > 0.0
