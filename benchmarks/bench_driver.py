@@ -8,7 +8,20 @@ Prints, each as the median of ``--runs`` runs:
 - realtime tick jitter at 500 Hz and 1 kHz from the joint_states stamps (p50/p99/max of
   |interval - period|) and the driver's overrun count;
 - the same at 1 kHz while another process floods voltage_command at up to 50 k/s, and the
-  ratio of overruns with the flood to without (the goal: within 2x).
+  ratio of overruns with the flood to without (the goal: within 2x);
+- realtime 1 kHz sample -> command latency of the velocity controller (p50/p99/max), its
+  ratio to a paced ping-pong's p99 in the same run, and the fraction of late commands.
+
+Latency is measured at one probe process, on one clock: the probe subscribes to
+joint_states, voltage_command and the controller's ``~/state``, and takes each message's
+DDS ``received_timestamp`` (system clock, the clock the realtime driver stamps samples
+with). A command is paired with the ``~/state`` message the controller publishes right
+after it (both reliable, from one callback), whose ``stamp`` names the sample answered; the
+latency is the command's arrival minus that stamp. It is late when it arrives after the
+driver's next tick (the next joint_states stamp). The paced ping-pong has the same shape: a
+pacer process publishes ``ping`` (its system time in ``data``) at 1 kHz on absolute
+deadlines, the echo process answers on ``pong``, and the probe takes pong's arrival minus
+that time.
 
 Run: ``.venv/bin/python benchmarks/bench_driver.py`` after ``make setup``.
 """
@@ -62,6 +75,31 @@ try:
             pub.publish(msg)
             sent += 1
     print(f'{sent / elapsed:.0f}', flush=True)
+except KeyboardInterrupt:
+    pass
+"""
+
+
+PACER = r"""
+import sys, time, rclpy
+from std_msgs.msg import Float64
+from pms_driver import interface
+rclpy.init()
+node = rclpy.create_node('pacer')
+pub = node.create_publisher(Float64, 'ping', interface.COMMAND_QOS)
+period, count = round(1e9 / float(sys.argv[1])), int(sys.argv[2])
+while pub.get_subscription_count() < 2:
+    time.sleep(0.01)
+print('ready', flush=True)
+deadline = time.monotonic_ns()
+try:
+    for _ in range(count):
+        deadline += period
+        remaining = deadline - time.monotonic_ns()
+        if remaining > 0:
+            time.sleep(remaining * 1e-9)
+        pub.publish(Float64(data=time.time_ns() * 1e-9))
+    time.sleep(0.5)
 except KeyboardInterrupt:
     pass
 """
@@ -207,11 +245,109 @@ def realtime_jitter(domain, rate_hz, seconds, *, flood=0.0):
             _stop(flooder)
 
 
+def _percentiles(latency):
+    """Return p50, p99, max of latencies [ns] in us."""
+    return (np.percentile(latency, 50) * 1e-3, np.percentile(latency, 99) * 1e-3,
+            latency.max() * 1e-3)
+
+
+def paced_ping_pong_latency(domain, rate_hz, seconds):
+    """Ping -> pong latency p50, p99, max [us] of a paced (``rate_hz``) ping-pong."""
+    from std_msgs.msg import Float64
+    from pms_driver import interface
+    from pms_driver.node_tools import MessageInfoCallback
+    echo = subprocess.Popen([sys.executable, '-c', ECHO, 'events'], env=_env(domain),
+                            stdout=subprocess.PIPE, text=True)
+    count = int(seconds * rate_hz)
+    pacer = subprocess.Popen([sys.executable, '-c', PACER, str(rate_hz), str(count)],
+                             env=_env(domain), stdout=subprocess.PIPE, text=True)
+    try:
+        assert echo.stdout.readline().strip() == 'ready'
+        rclpy, context, node, executor = _probe(domain, 'events')
+        node.create_subscription(Float64, 'ping', lambda _msg: None, interface.COMMAND_QOS)
+        arrivals = []
+
+        def on_pong(msg, info):
+            arrivals.append(info['received_timestamp'] - round(msg.data * 1e9))
+
+        node.create_subscription(Float64, 'pong', MessageInfoCallback(on_pong),
+                                 interface.COMMAND_QOS)
+        while pacer.poll() is None and len(arrivals) < count:
+            executor.spin_once(timeout_sec=0.1)
+        node.destroy_node()
+        rclpy.shutdown(context=context)
+        return _percentiles(np.array(arrivals[rate_hz // 10:], dtype=float))
+    finally:
+        _stop(pacer)
+        _stop(echo)
+
+
+def controller_latency(domain, rate_hz, seconds):
+    """Sample -> command latency of the realtime velocity controller (see the module text).
+
+    Returns p50, p99, max [us] and the late fraction [1].
+    """
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64, Float64MultiArray
+    from pms_driver import interface
+    from pms_driver.node_tools import MessageInfoCallback
+    from pms_driver.processes import executable_path, ros_arguments
+    driver = _driver(domain, {'time_mode': 'realtime', 'rate_hz': float(rate_hz)})
+    controller = subprocess.Popen(
+        [str(executable_path('pms_controllers', 'velocity_controller')),
+         *ros_arguments(parameters={'sample_period': 1.0 / rate_hz, 'setpoint': 20.0})],
+        env=_env(domain), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        rclpy, context, node, executor = _probe(domain, 'events')
+        ticks, commands, answered = [], [], []
+        node.create_subscription(
+            JointState, interface.JOINT_STATES,
+            lambda msg: ticks.append(msg.header.stamp.sec * 1_000_000_000
+                                     + msg.header.stamp.nanosec), interface.SAMPLE_QOS)
+        node.create_subscription(
+            Float64, interface.VOLTAGE_COMMAND,
+            MessageInfoCallback(lambda _msg, info: commands.append(info['received_timestamp'])),
+            interface.COMMAND_QOS)
+        node.create_subscription(
+            Float64MultiArray, '/velocity_controller/state',
+            MessageInfoCallback(lambda msg, info: answered.append(
+                (info['received_timestamp'], round(msg.data[0] * 1e9)))),
+            interface.SAMPLE_QOS)
+        needed = int(seconds * rate_hz)
+        while len(answered) < needed:
+            executor.spin_once(timeout_sec=1.0)
+        node.destroy_node()
+        rclpy.shutdown(context=context)
+    finally:
+        _stop(controller)
+        _stop(driver)
+    commands, ticks = np.array(commands), np.array(ticks)
+    state_arrival, stamp = (np.array(column) for column in zip(*answered))
+    # the command answering a sample is the last one to arrive before its ~/state message
+    command = commands[np.searchsorted(commands, state_arrival, side='right') - 1]
+    # the stamp is the wall time in s as a double (0.2 us resolution today): to the tick
+    index = np.clip(np.searchsorted(ticks, stamp - 1000), 0, len(ticks) - 1)
+    tick = ticks[index]
+    following = ticks[np.minimum(index + 1, len(ticks) - 1)]
+    next_tick = np.where(following > tick, following, tick + round(1e9 / rate_hz))
+    keep = slice(rate_hz // 10, None)
+    latency = (command - tick)[keep].astype(float)
+    late = float(np.mean((command > next_tick)[keep]))
+    return (*_percentiles(latency), late)
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--runs', type=int, default=3)
     parser.add_argument('--domain', type=int, default=230)
+    parser.add_argument('--latency-seconds', type=float, default=10.0,
+                        help='length of each latency run [s]')
+    parser.add_argument('--only', choices=('latency',),
+                        help='run only this part')
     args = parser.parse_args()
+    if args.only == 'latency':
+        latency_report(args)
+        return
     floors = {kind: statistics.median(ping_pong(args.domain, kind, 5000)
                                       for _ in range(args.runs))
               for kind in ('single', 'events')}
@@ -238,6 +374,23 @@ def main():
     ratio = (statistics.median(int(r[3]) for r in flooded)
              / max(1, statistics.median(int(r[3]) for r in quiet)))
     print(f'overruns with / without flood (medians): {ratio:.2f} (goal <= 2)')
+    latency_report(args)
+
+
+def latency_report(args):
+    """Print the realtime 1 kHz sample -> command latency against the paced ping-pong."""
+    pongs, answers = [], []
+    for _ in range(args.runs):  # interleaved, so that both see the same machine load
+        pongs.append(paced_ping_pong_latency(args.domain, 1000, args.latency_seconds))
+        answers.append(controller_latency(args.domain, 1000, args.latency_seconds))
+    pong = [statistics.median(r[i] for r in pongs) for i in range(3)]
+    answer = [statistics.median(r[i] for r in answers) for i in range(4)]
+    print(f'paced ping-pong 1 kHz: latency p50 {pong[0]:.0f} us, p99 {pong[1]:.0f} us, '
+          f'max {pong[2]:.0f} us (median of {args.runs} runs)')
+    print(f'realtime 1 kHz sample -> command (velocity controller): p50 {answer[0]:.0f} us, '
+          f'p99 {answer[1]:.0f} us, max {answer[2]:.0f} us; p99 / ping-pong p99 '
+          f'{answer[1] / pong[1]:.2f} (goal <= 1.5); late commands {answer[3] * 100:.3f} % '
+          f'(goal < 0.1 %; per run: {", ".join(f"{r[3] * 100:.3f}" for r in answers)} %)')
 
 
 if __name__ == '__main__':
