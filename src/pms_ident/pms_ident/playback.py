@@ -11,9 +11,11 @@ kept; the first goes out as soon as :meth:`Playback.run` has read it. A message 
 time: at a fixed wall-clock rate (``clock_rate_hz``, also while paused, frozen), and/or
 just before each message with that message's log time.
 
-The bag is read ahead by another thread (:func:`read_ahead`), so parsing a chunk does not
-hold the schedule up. ``pms_ident player`` runs :meth:`Playback.run` in its own thread and
-calls :meth:`~Playback.pause`, :meth:`~Playback.resume` and :meth:`~Playback.set_rate` from its
+The bag is read ahead by another thread (:func:`read_ahead`, handing messages over in
+batches), so parsing a chunk does not hold the schedule up; a message is waited for by a
+sleep to just before its instant and a short spin (:meth:`MonotonicTimeline.wait`).
+``pms_ident player`` runs :meth:`Playback.run` in its own thread and calls
+:meth:`~Playback.pause`, :meth:`~Playback.resume` and :meth:`~Playback.set_rate` from its
 service and parameter callbacks.
 """
 
@@ -29,13 +31,15 @@ from typing import Protocol, TypeVar
 
 from pms_ident.bag import BagMessage
 
-__all__ = ['MAX_RATE', 'MAX_CLOCK_RATE_HZ', 'PlaybackOptions', 'check_rate', 'PlaybackClock',
-           'read_ahead', 'Sink', 'Timeline', 'MonotonicTimeline', 'Playback']
+__all__ = ['MAX_RATE', 'MAX_CLOCK_RATE_HZ', 'SPIN_NS', 'PlaybackOptions', 'check_rate',
+           'PlaybackClock', 'read_ahead', 'Sink', 'Timeline', 'MonotonicTimeline', 'Playback']
 
 #: Highest playback rate accepted [1].
 MAX_RATE = 1000.0
 #: Highest /clock publication rate accepted [Hz].
 MAX_CLOCK_RATE_HZ = 10_000.0
+#: The last part of a wait to a deadline that is spun, not slept [ns].
+SPIN_NS = 50_000
 # How often a read-ahead thread blocked on a full buffer checks that it is still wanted [s].
 _READ_AHEAD_POLL = 0.1
 
@@ -181,18 +185,24 @@ class PlaybackClock:
         self._since = now_ns
 
 
-def read_ahead(messages: Iterable[T], *, size: int) -> Iterator[T]:
+def read_ahead(messages: Iterable[T], *, size: int, batch: int = 256) -> Iterator[T]:
     """Iterate over ``messages`` read by a background thread, up to ``size`` ahead.
 
     Reading a bag is bursty (a whole MCAP chunk is parsed at once, some 30 ms for 768 KiB);
     the buffer lets a player keep its schedule meanwhile, as rosbag2's read-ahead queue.
+    The items cross between the threads in lists of ``batch``: one lock round per batch,
+    not per item (per item, the queue's locking under the GIL was a third of a 1 kHz
+    player's time).
 
     Parameters
     ----------
     messages : iterable
         The source; it is iterated in the background thread only.
     size : int
-        Items buffered at most [1].
+        Items buffered at most [1] (rounded up to whole batches).
+    batch : int
+        Items handed over at once [1]; the consumer gets the first item once the first
+        batch is read.
 
     Returns
     -------
@@ -200,7 +210,7 @@ def read_ahead(messages: Iterable[T], *, size: int) -> Iterator[T]:
         The items in order. An exception of the source is raised here, after the items
         before it. Closing the iterator (or dropping it) stops the thread.
     """
-    buffer: queue.Queue = queue.Queue(maxsize=size)
+    buffer: queue.Queue = queue.Queue(maxsize=max(1, -(-size // batch)))
     stop = threading.Event()
 
     def put(item: object) -> bool:
@@ -214,13 +224,19 @@ def read_ahead(messages: Iterable[T], *, size: int) -> Iterator[T]:
 
     def produce() -> None:
         source = iter(messages)
+        chunk: list = []
         try:
             for item in source:
-                if not put(item):
-                    return
-            put(_End(None))
-        except Exception as error:  # handed to the consumer, raised there
-            put(_End(error))
+                chunk.append(item)
+                if len(chunk) == batch:
+                    if not put(chunk):
+                        return
+                    chunk = []
+            if not chunk or put(chunk):
+                put(_End(None))
+        except Exception as error:  # handed to the consumer after the items before it
+            if not chunk or put(chunk):
+                put(_End(error))
         finally:
             close = getattr(source, 'close', None)
             if close is not None:
@@ -228,10 +244,10 @@ def read_ahead(messages: Iterable[T], *, size: int) -> Iterator[T]:
 
     threading.Thread(target=produce, name='read-ahead', daemon=True).start()
     try:
-        while not isinstance(item := buffer.get(), _End):
-            yield item
-        if item.error is not None:
-            raise item.error
+        while not isinstance(chunk := buffer.get(), _End):
+            yield from chunk
+        if chunk.error is not None:
+            raise chunk.error
     finally:
         stop.set()
 
@@ -271,8 +287,26 @@ class MonotonicTimeline:
         return time.monotonic_ns()
 
     def wait(self, condition: threading.Condition, timeout_ns: int | None) -> None:
-        """Wait on ``condition`` for at most ``timeout_ns`` [ns] (forever if None)."""
-        condition.wait(None if timeout_ns is None else timeout_ns * 1e-9)
+        """Wait on ``condition`` for at most ``timeout_ns`` [ns] (forever if None).
+
+        A timed wait sleeps on the condition until ``SPIN_NS`` before the deadline (a
+        thread's timed wake-up is late by up to Linux's 50 us timer slack, and more under
+        load), then spins the rest with the condition released and the GIL offered to the
+        other threads at every turn; the caller re-checks its state (stop, pause, rate)
+        after either.
+        """
+        if timeout_ns is None:
+            condition.wait()
+        elif timeout_ns > SPIN_NS:
+            condition.wait((timeout_ns - SPIN_NS) * 1e-9)
+        else:
+            deadline = time.monotonic_ns() + timeout_ns
+            condition.release()
+            try:
+                while time.monotonic_ns() < deadline:
+                    time.sleep(0)
+            finally:
+                condition.acquire()
 
 
 class Playback:

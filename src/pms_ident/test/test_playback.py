@@ -249,16 +249,22 @@ def test_timing_counts_from_run_not_from_construction():
     assert [t for t, _ in sink.messages] == [50 * MS, 52 * MS]
 
 
-def test_read_ahead_yields_everything_in_order_then_the_source_error():
+@pytest.mark.parametrize('batch', [1, 4, 50, 256], ids=['single', 'partial', 'exact', 'wide'])
+def test_read_ahead_yields_everything_in_order_then_the_source_error(batch):
     def source():
         yield from range(50)
         raise ValueError('damaged chunk')
 
     items = []
     with pytest.raises(ValueError, match='damaged chunk'):
-        for item in read_ahead(source(), size=4):
+        for item in read_ahead(source(), size=4, batch=batch):
             items.append(item)
     assert items == list(range(50))
+
+
+@pytest.mark.parametrize('batch', [1, 3, 256], ids=['single', 'partial', 'wide'])
+def test_read_ahead_yields_every_item_of_a_source_that_ends(batch):
+    assert list(read_ahead(iter(range(10)), size=2, batch=batch)) == list(range(10))
 
 
 def test_closing_a_read_ahead_stops_its_thread_and_closes_the_source():
