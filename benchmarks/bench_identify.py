@@ -6,7 +6,9 @@ runs), then times in the same run:
 
 - ``identify``: the offline pipeline of ``pms_ident identify`` (vectorised MCAP decode,
   segment detection from u, step, frequency and whole-record methods, validation),
-  figures off;
+  figures off, with the time of each stage (decode, segmentation, step fits, frequency
+  fit, whole-record fit, validation: the pipeline's calls of these functions, timed by
+  wrapping them here), and identify without the whole-record fit;
 - ``output_error``: the whole-record fit alone on the decoded 3.6 M samples (fitted on the
   first 300 000, then refined on all; see :mod:`pms_ident.identification.output_error`);
 - the floor: ``rosbags`` AnyReader merely deserialising the same messages one by one.
@@ -15,6 +17,8 @@ Run: ``.venv/bin/python benchmarks/bench_identify.py [--minutes 60]``.
 """
 
 import argparse
+import functools
+import math
 import tempfile
 import time
 from pathlib import Path
@@ -50,10 +54,39 @@ def build_bag(path: Path, minutes: float) -> int:
     return commands.size + 1
 
 
-def time_identify(path: Path) -> tuple[float, str]:
-    start = time.perf_counter()
-    result = pipeline.identify([read_recording(str(path))], validation_amplitude=2.5)
-    return time.perf_counter() - start, result.summary()
+#: The pipeline's stages, by the functions of :mod:`pms_ident.pipeline` that do them.
+STAGES = {'segmentation': 'find_segments', 'step fits': 'identify_steps',
+          'frequency fit': 'identify_frequency', 'whole-record fit': 'fit_output_error',
+          'validation': 'validate_model'}
+
+
+def _timed(function, totals, stage):
+    @functools.wraps(function)
+    def timed(*args, **kwargs):
+        start = time.perf_counter()
+        try:
+            return function(*args, **kwargs)
+        finally:
+            totals[stage] = totals.get(stage, 0.0) + time.perf_counter() - start
+    return timed
+
+
+def time_identify(path: Path) -> tuple[float, dict, str]:
+    """Return the time of read + identify [s], of each stage [s], and the summary."""
+    totals = {}
+    originals = {name: getattr(pipeline, name) for name in STAGES.values()}
+    for stage, name in STAGES.items():
+        setattr(pipeline, name, _timed(originals[name], totals, stage))
+    try:
+        start = time.perf_counter()
+        recording = read_recording(str(path))
+        totals['decode'] = time.perf_counter() - start
+        result = pipeline.identify([recording], validation_amplitude=2.5)
+        elapsed = time.perf_counter() - start
+    finally:
+        for name, original in originals.items():
+            setattr(pipeline, name, original)
+    return elapsed, totals, result.summary()
 
 
 def time_output_error(path: Path) -> tuple[float, str]:
@@ -78,17 +111,24 @@ def time_rosbags(path: Path) -> tuple[float, int]:
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--minutes', type=float, default=60.0)
+    parser.add_argument('--skip-floor', action='store_true',
+                        help='skip the rosbags floor (38 s on the 1-hour bag): print times only')
     args = parser.parse_args()
     path = Path(tempfile.gettempdir()) / f'pms-bench-identify-{args.minutes:g}min'
     start = time.perf_counter()
     count = build_bag(path, args.minutes)
     print(f'bag: {path} ({count} messages; ready in {time.perf_counter() - start:.0f} s)')
-    identify_s, summary = time_identify(path)
+    identify_s, stages, summary = time_identify(path)
     whole_s, fitted = time_output_error(path)
-    rosbags_s, decoded = time_rosbags(path)
+    rosbags_s, decoded = (math.nan, 0) if args.skip_floor else time_rosbags(path)
     print(f'identify: {identify_s:.1f} s  ({summary[:160]}...)')
-    print(f'output_error fit: {whole_s:.1f} s ({fitted}); ratio to rosbags-deserialise '
-          f'{whole_s / rosbags_s:.2f}')
+    for stage in ('decode', *STAGES):
+        print(f'  {stage}: {stages.get(stage, 0.0):.2f} s')
+    rest = identify_s - stages.get('whole-record fit', 0.0)
+    print(f'identify without the whole-record fit: {rest:.1f} s; ratio to rosbags-deserialise '
+          f'{rest / rosbags_s:.2f} (goal <= 0.10)')
+    print(f'output_error fit of the whole record alone: {whole_s:.1f} s ({fitted}; goal < 30 s);'
+          f' ratio to rosbags-deserialise {whole_s / rosbags_s:.2f}')
     print(f'rosbags deserialise only: {rosbags_s:.1f} s for {decoded} messages')
     print(f'ratio identify / rosbags-deserialise = {identify_s / rosbags_s:.2f}')
 

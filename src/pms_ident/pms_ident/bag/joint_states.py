@@ -125,9 +125,9 @@ def read_joint_states(bag: BagReader | str | os.PathLike, *, topic: str = '/join
         log_time_ns, rows = table
         layout = _layout(rows[0].tobytes(), joint) if len(rows) else None
         if layout is not None and rows.shape[1] == layout.size:
-            buffer = rows.tobytes()
-            if _same_structure(buffer, layout):
-                return _vectorised(buffer, layout, log_time_ns)
+            rows = np.ascontiguousarray(rows)
+            if _same_structure(rows, layout):
+                return _vectorised(rows, layout, log_time_ns)
     return decode_joint_states(list(bag.messages(topics=[topic])), joint=joint)
 
 
@@ -162,20 +162,30 @@ def decode_joint_states(messages: Sequence[BagMessage], *,
     payloads = [m.data for m in messages]
     layout = _layout(payloads[0], joint) if payloads else None
     if layout is not None and all(len(payload) == layout.size for payload in payloads):
-        buffer = b''.join(payloads)
-        if _same_structure(buffer, layout):
-            return _vectorised(buffer, layout, log_time_ns)
+        rows = np.frombuffer(b''.join(payloads), dtype=np.uint8).reshape(-1, layout.size)
+        if _same_structure(rows, layout):
+            return _vectorised(rows, layout, log_time_ns)
     return _decode_each(payloads, log_time_ns, joint)
 
 
-def _same_structure(buffer: bytes, layout: _Layout) -> bool:
-    rows = np.frombuffer(buffer, dtype=np.uint8).reshape(-1, layout.size)
-    structure = rows[:, layout.structural]
-    return bool((structure == structure[0]).all())
+def _same_structure(rows: np.ndarray, layout: _Layout) -> bool:
+    """Return whether every payload row has the structural bytes of the first.
+
+    Each run of consecutive structural bytes is one opaque (void) field of a view of
+    ``rows``, compared whole: no copy of the payloads, one comparison per run and row.
+    """
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], layout.structural.view(np.int8),
+                                                   [0]))))
+    runs = list(zip(edges[::2].tolist(), edges[1::2].tolist()))
+    view = rows.view(np.dtype({
+        'names': [f'run{index}' for index in range(len(runs))],
+        'formats': [f'V{stop - start}' for start, stop in runs],
+        'offsets': [start for start, _ in runs], 'itemsize': layout.size}))[:, 0]
+    return all(bool((view[name] == view[name][0]).all()) for name in view.dtype.names)
 
 
-def _vectorised(buffer: bytes, layout: _Layout, log_time_ns: np.ndarray) -> JointStates:
-    fields = np.frombuffer(buffer, dtype=layout.dtype)
+def _vectorised(rows: np.ndarray, layout: _Layout, log_time_ns: np.ndarray) -> JointStates:
+    fields = rows.view(layout.dtype)[:, 0]  # C-contiguous rows of layout.size bytes
     return JointStates(
         stamp_ns=fields['sec'].astype(np.int64) * 1_000_000_000 + fields['nanosec'],
         log_time_ns=log_time_ns,

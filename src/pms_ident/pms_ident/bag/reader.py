@@ -186,8 +186,10 @@ class BagReader:
         if not parts or any(part is None for part in parts) \
                 or len({part[1].shape[1] for part in parts}) != 1:
             return None
-        times = np.concatenate([part[0] for part in parts])
-        rows = np.concatenate([part[1] for part in parts])
+        times = np.concatenate([part[0] for part in parts]) if len(parts) > 1 else parts[0][0]
+        rows = np.concatenate([part[1] for part in parts]) if len(parts) > 1 else parts[0][1]
+        if times.size < 2 or bool((times[1:] >= times[:-1]).all()):
+            return times, rows  # in log-time order already (a recorder writes in order)
         order = np.argsort(times, kind='stable')
         return times[order], rows[order]
 
