@@ -5,6 +5,9 @@ Prints, each as the median of ``--runs`` runs:
   (SingleThreadedExecutor and EventsExecutor);
 - lockstep steps per second of the driver (1 kHz, ideal preset) answered by one process,
   its real-time factor, and its ratio to the floor;
+- the same for the lab's closed loop: the driver and the velocity controller, and with the
+  recorder too (the driver's own ``rate_hz_achieved`` from /diagnostics, median over the
+  run, so the probe adds no joint_states reader);
 - realtime tick jitter at 500 Hz and 1 kHz from the joint_states stamps (p50/p99/max of
   |interval - period|) and the driver's overrun count;
 - the same at 1 kHz while another process floods voltage_command at up to 50 k/s, and the
@@ -31,6 +34,7 @@ import os
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 
 import numpy as np
@@ -200,6 +204,43 @@ def lockstep_rate(domain, count):
         _stop(driver)
 
 
+def lockstep_system_rate(domain, seconds, *, recorder):
+    """Lockstep steps per second of driver + velocity controller (+ recorder) at 1 kHz."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from pms_driver.processes import executable_path, ros_arguments
+    driver = _driver(domain, {'time_mode': 'lockstep', 'preset': 'ideal', 'rate_hz': 1000.0,
+                              'lockstep_subscribers': 2 if recorder else 1})
+    nodes = [subprocess.Popen(
+        [str(executable_path('pms_controllers', 'velocity_controller')),
+         *ros_arguments(parameters={'sample_period': 0.001, 'setpoint': 20.0})],
+        env=_env(domain), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    with tempfile.TemporaryDirectory() as directory:
+        if recorder:
+            nodes.append(subprocess.Popen(
+                [str(executable_path('pms_ident', 'recorder')),
+                 *ros_arguments(parameters={'output': f'{directory}/bag'})],
+                env=_env(domain), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        try:
+            rclpy, context, node, executor = _probe(domain, 'events')
+            rates = []
+
+            def on_diagnostics(msg):
+                values = {kv.key: kv.value for kv in msg.status[0].values}
+                if int(values.get('samples', '0')) > 1000:  # started, and 1 s in
+                    rates.append(float(values['rate_hz_achieved']))
+
+            node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 10)
+            while len(rates) < seconds:
+                executor.spin_once(timeout_sec=1.0)
+            node.destroy_node()
+            rclpy.shutdown(context=context)
+            return statistics.median(rates[1:])
+        finally:
+            for process in nodes:
+                _stop(process)
+            _stop(driver)
+
+
 def realtime_jitter(domain, rate_hz, seconds, *, flood=0.0):
     """|stamp interval - period| percentiles [us] of the realtime driver at rate_hz.
 
@@ -342,8 +383,10 @@ def main():
     parser.add_argument('--domain', type=int, default=230)
     parser.add_argument('--latency-seconds', type=float, default=10.0,
                         help='length of each latency run [s]')
-    parser.add_argument('--only', choices=('latency',),
-                        help='run only this part')
+    parser.add_argument('--lockstep-seconds', type=int, default=6,
+                        help='diagnostics (1 per second) taken per closed-loop lockstep run')
+    parser.add_argument('--only', choices=('latency', 'lockstep'),
+                        help='run only this part (lockstep: the floor and the lockstep lines)')
     args = parser.parse_args()
     if args.only == 'latency':
         latency_report(args)
@@ -352,11 +395,18 @@ def main():
                                       for _ in range(args.runs))
               for kind in ('single', 'events')}
     lockstep = statistics.median(lockstep_rate(args.domain, 5000) for _ in range(args.runs))
+    if args.only == 'lockstep':
+        print(f'floor: EventsExecutor ping-pong {floors["events"]:.0f} round trips/s')
+        print(f'lockstep 1 kHz driver + probe: {lockstep:.0f} steps/s; ratio to the floor '
+              f'{lockstep / floors["events"]:.2f}')
+        lockstep_report(args, floors['events'])
+        return
     print(f'floor: bare ping-pong {floors["single"]:.0f} round trips/s (SingleThreaded), '
           f'{floors["events"]:.0f} /s (EventsExecutor); '
           f'events/single = {floors["events"] / floors["single"]:.2f}')
     print(f'lockstep 1 kHz: {lockstep:.0f} steps/s = real-time factor {lockstep / 1000:.2f}; '
           f'ratio to the EventsExecutor floor {lockstep / floors["events"]:.2f}')
+    lockstep_report(args, floors['events'])
     for rate in (500, 1000):
         runs = [realtime_jitter(args.domain, rate, 5.0) for _ in range(args.runs)]
         p50, p99, worst = (statistics.median(r[i] for r in runs) for i in range(3))
@@ -375,6 +425,17 @@ def main():
              / max(1, statistics.median(int(r[3]) for r in quiet)))
     print(f'overruns with / without flood (medians): {ratio:.2f} (goal <= 2)')
     latency_report(args)
+
+
+def lockstep_report(args, floor):
+    """Print lockstep RTF of driver + controller (+ recorder) and its ratio to ``floor``."""
+    for recorder in (False, True):
+        rate = statistics.median(lockstep_system_rate(args.domain, args.lockstep_seconds,
+                                                      recorder=recorder)
+                                 for _ in range(args.runs))
+        print(f'lockstep 1 kHz driver + velocity controller{" + recorder" if recorder else ""}'
+              f': {rate:.0f} steps/s = real-time factor {rate / 1000:.2f}; ratio to the '
+              f'EventsExecutor floor {rate / floor:.2f} (median of {args.runs} runs)')
 
 
 def latency_report(args):

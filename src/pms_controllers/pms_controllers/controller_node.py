@@ -107,7 +107,9 @@ bag as is.
 
 from __future__ import annotations
 
+import array
 import dataclasses
+import operator
 from typing import ClassVar, Optional
 
 from rclpy.node import Node
@@ -213,9 +215,17 @@ def gap_limits_from(values: dict) -> GapLimits:
                      max_sample_gap=values['max_gap_periods'] * period)
 
 
-def _state_values(stamp: float, state: PidState, refused: int) -> list[float]:
-    record = {'stamp': stamp, **state.as_dict(), 'refused_samples': refused}
-    return [float(record[name]) for name in STATE_FIELDS]
+#: The PidState attributes of ``~/state``: STATE_FIELDS between 'stamp' and 'refused_samples'.
+_STATE_ATTRIBUTES = operator.attrgetter(*STATE_FIELDS[1:-1])
+
+
+def _state_values(stamp: float, state: PidState, refused: int) -> array.array:
+    """Return ``~/state``'s data in STATE_FIELDS order, as the message stores it.
+
+    Read attribute by attribute, once per sample: ``dataclasses.asdict`` (deep copies, a
+    dict) was a tenth of the controller's time per sample.
+    """
+    return array.array('d', (stamp, *_STATE_ATTRIBUTES(state), refused))
 
 
 class ControllerNode(Node):
@@ -252,6 +262,9 @@ class ControllerNode(Node):
         self._zero_pending = False
         self._layout = MultiArrayLayout(dim=[MultiArrayDimension(
             label=','.join(STATE_FIELDS), size=len(STATE_FIELDS), stride=len(STATE_FIELDS))])
+        # built once and refilled per sample (publishing serialises at once)
+        self._command = Float64()
+        self._state = Float64MultiArray(layout=self._layout)
         self._command_pub = self.create_publisher(Float64, interface.VOLTAGE_COMMAND,
                                                   interface.COMMAND_QOS)
         self._state_pub = self.create_publisher(Float64MultiArray, '~/state',
@@ -341,12 +354,14 @@ class ControllerNode(Node):
         output = self._pid.step(self._setpoint, measurement, dt, measurement_rate=rate,
                                 applied=effort)
         if self._pid.enabled:
-            self._command_pub.publish(Float64(data=output))
+            self._command.data = output
+            self._command_pub.publish(self._command)
         elif self._zero_pending:
-            self._command_pub.publish(Float64(data=0.0))
+            self._command.data = 0.0
+            self._command_pub.publish(self._command)
             self._zero_pending = False
-        self._state_pub.publish(Float64MultiArray(
-            layout=self._layout, data=_state_values(stamp, self._pid.state, self._refused)))
+        self._state.data = _state_values(stamp, self._pid.state, self._refused)
+        self._state_pub.publish(self._state)
 
     def _interval(self, stamp_ns: int, stamp: float) -> Optional[float]:
         """Return dt [s] since the last answered sample, or None to refuse this one."""

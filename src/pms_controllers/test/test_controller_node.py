@@ -18,8 +18,9 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray
 
-from pms_controllers.controller_node import GAIN_PARAMETERS, STATE_FIELDS, controller_params
-from pms_controllers.pid import Pid, PidGains
+from pms_controllers.controller_node import (GAIN_PARAMETERS, STATE_FIELDS, _state_values,
+                                             controller_params)
+from pms_controllers.pid import Pid, PidGains, PidState
 from pms_controllers.position_node import PositionControllerNode
 from pms_controllers.velocity_node import VelocityControllerNode
 from pms_driver import interface
@@ -417,3 +418,12 @@ def test_state_layout_labels_every_field():
     assert len(set(STATE_FIELDS)) == len(STATE_FIELDS)
     pid_fields = {field.name for field in dataclasses.fields(Pid(PidGains()).state)}
     assert set(STATE_FIELDS) - {'stamp', 'refused_samples'} == pid_fields
+
+
+def test_state_values_put_every_field_at_its_index():
+    fields = dataclasses.fields(PidState)
+    state = PidState(**{field.name: index + 2 for index, field in enumerate(fields)})
+    values = _state_values(0.5, state, 99)
+    expected = {'stamp': 0.5, 'refused_samples': 99.0,
+                **{name: float(value) for name, value in state.as_dict().items()}}
+    assert list(values) == [expected[name] for name in STATE_FIELDS]

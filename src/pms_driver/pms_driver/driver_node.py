@@ -218,6 +218,8 @@ class DriverNode(Node):
         self._gate = CommandGate(self._limits(values), now=0.0)
         self._commanders = CommanderMonitor(window=values['commander_window'])
         self._command_ready = threading.Event()  # realtime: wakes the timing thread
+        self._sample_message = JointState(name=[interface.JOINT_NAME])
+        self._clock_message = Clock()
         self._sample_pub = self.create_publisher(JointState, interface.JOINT_STATES,
                                                  interface.SAMPLE_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
@@ -509,10 +511,13 @@ class DriverNode(Node):
 
     # ---- publishing --------------------------------------------------------------------
     def _publish_sample(self, sample: Sample) -> None:
+        # one message of each kind, refilled per sample (publishing serialises at once)
         if self._lockstep:
             self._published_at = time.monotonic()
-            self._clock_pub.publish(Clock(clock=interface.time_message(self._time_ns)))
-        self._sample_pub.publish(interface.joint_state_message(sample, stamp_ns=self._time_ns))
+            interface.set_time(self._clock_message.clock, self._time_ns)
+            self._clock_pub.publish(self._clock_message)
+        self._sample_pub.publish(interface.joint_state_message(
+            sample, stamp_ns=self._time_ns, message=self._sample_message))
         self._published += 1
 
     def _publish_diagnostics(self) -> None:

@@ -16,6 +16,7 @@ only the newest time matters.
 
 from __future__ import annotations
 
+import array
 import math
 
 from builtin_interfaces.msg import Time
@@ -27,7 +28,7 @@ from pms_sim.simulator import Sample
 __all__ = ['JOINT_NAME', 'JOINT_STATES', 'VOLTAGE_COMMAND', 'VELOCITY_SETPOINT',
            'POSITION_SETPOINT', 'DIAGNOSTIC_NAME', 'SAMPLE_QOS', 'LATEST_SAMPLE_QOS',
            'COMMAND_QOS', 'CLOCK_QOS',
-           'joint_state_message', 'read_joint_state', 'time_message']
+           'joint_state_message', 'read_joint_state', 'set_time', 'time_message']
 
 JOINT_NAME = 'pms_motor'
 JOINT_STATES = 'joint_states'
@@ -52,17 +53,33 @@ def time_message(nanoseconds: int) -> Time:
     return Time(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
 
 
-def joint_state_message(sample: Sample, *, stamp_ns: int) -> JointState:
+def set_time(stamp: Time, nanoseconds: int) -> None:
+    """Set a builtin_interfaces/Time in place to ``nanoseconds`` since the epoch."""
+    stamp.sec, stamp.nanosec = divmod(nanoseconds, 1_000_000_000)
+
+
+def joint_state_message(sample: Sample, *, stamp_ns: int,
+                        message: JointState | None = None) -> JointState:
     """Return the joint_states message of one sample, stamped at the sample instant ``stamp_ns``.
 
     Position rad, velocity rad/s, effort = the applied DAC voltage V.
+
+    Parameters
+    ----------
+    sample : Sample
+        The sample.
+    stamp_ns : int
+        Its instant [ns since the epoch].
+    message : JointState, optional
+        A message this function returned before, refilled in place (a publisher that
+        publishes every sample builds one message once); a new one if omitted.
     """
-    msg = JointState()
-    msg.header.stamp = time_message(stamp_ns)
-    msg.name = [JOINT_NAME]
-    msg.position = [sample.position]
-    msg.velocity = [sample.velocity]
-    msg.effort = [sample.voltage]
+    msg = message if message is not None else JointState(name=[JOINT_NAME])
+    set_time(msg.header.stamp, stamp_ns)
+    # array('d') is what the message stores: a list would be converted and checked per field
+    msg.position = array.array('d', (sample.position,))
+    msg.velocity = array.array('d', (sample.velocity,))
+    msg.effort = array.array('d', (sample.voltage,))
     return msg
 
 

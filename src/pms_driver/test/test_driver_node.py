@@ -223,3 +223,17 @@ def test_single_commander_can_be_turned_off(make_driver, ros_node):
     ros_node.spin_until(lambda: listener.samples[-1][3] == 1.0, message='commands accepted')
     ros_node.executor.remove_node(second)
     second.destroy_node()
+
+
+def test_a_refilled_joint_state_message_equals_a_new_one():
+    from pms_sim.simulator import Sample
+    reused = interface.joint_state_message(Sample(0.0, 1.0, -2.0, 0.5), stamp_ns=3_000_000_007)
+    for sample, stamp_ns in ((Sample(0.1, 0.25, 4.0, -1.5), 5_999_999_999),
+                             (Sample(0.0, 0.0, 0.0, 0.0), 0)):
+        refilled = interface.joint_state_message(sample, stamp_ns=stamp_ns, message=reused)
+        assert refilled is reused
+        # compared as messages: CDR padding bytes are not initialised by the serialiser
+        assert refilled == interface.joint_state_message(sample, stamp_ns=stamp_ns)
+        assert (refilled.header.stamp.sec, refilled.header.stamp.nanosec) == divmod(
+            stamp_ns, 1_000_000_000)
+        assert interface.read_joint_state(refilled)[1:] == sample[1:]
