@@ -77,8 +77,9 @@ def main():
             10)
         processes = {
             'recorder': NodeProcess('pms_ident', 'recorder', ros_arguments(
-                parameters={'output': str(bag), 'topics': ['joint_states']}), env=env,
-                log_path=work / 'recorder.log'),
+                parameters={'output': str(bag),
+                            'topics': ['joint_states', '/velocity_controller/state']}),
+                env=env, log_path=work / 'recorder.log'),
             'velocity_controller': NodeProcess('pms_controllers', 'velocity_controller',
                                                ros_arguments(parameters={
                                                    'setpoint': SETPOINT,
@@ -125,13 +126,14 @@ def main():
           f'{intervals.max() * 1e3:.1f} ms; overruns {diagnostics.get("overruns", "?")}, '
           f'missed samples {diagnostics.get("missed_samples", "?")}')
     ripple = preset('virtual_pms').effects.tach_ripple_cycles
+    noise = preset('virtual_pms').effects.tach_noise
     window = max(1, round(2.0 * math.pi / (ripple * SETPOINT) * args.rate))
     smooth = np.convolve(speeds, np.ones(window) / window, mode='valid')
     settled = smooth[round(2.0 * args.rate):]  # after 2 s of start-up
     print(f'loop: speed over one ripple period {settled.min():.2f} .. {settled.max():.2f} '
           f'rad/s, largest excursion above the setpoint '
-          f'{100.0 * (settled.max() - SETPOINT) / SETPOINT:+.2f} %, reversed: '
-          f'{bool(np.any(settled < 0.0))}')
+          f'{100.0 * (settled.max() - SETPOINT) / SETPOINT:+.2f} %, reversed (below -3 x the '
+          f'tachometer noise): {bool(np.any(settled < -3.0 * noise))}')
     recorded = read_joint_states(bag).stamp_ns
     missing = np.setdiff1d(stamps, recorded)
     print(f'bag: {len(recorded)} samples, {len(stamps)} seen by the listener, '
