@@ -136,8 +136,11 @@ def main():
           f'tachometer noise): {bool(np.any(settled < -3.0 * noise))}')
     recorded = read_joint_states(bag).stamp_ns
     missing = np.setdiff1d(stamps, recorded)
+    where = (f' (from {(missing[0] - stamps[0]) * 1e-9:.3f} s to '
+             f'{(missing[-1] - stamps[0]) * 1e-9:.3f} s after the first sample)'
+             if len(missing) else '')
     print(f'bag: {len(recorded)} samples, {len(stamps)} seen by the listener, '
-          f'{len(missing)} of those missing from the bag')
+          f'{len(missing)} of those missing from the bag{where}')
 
 
 if __name__ == '__main__':
