@@ -104,7 +104,7 @@ def run(domain, mode, seconds):
         def on_diagnostics(msg):
             for status in msg.status:
                 values = {kv.key: kv.value for kv in status.values}
-                if status.name == interface.DIAGNOSTIC_NAME:
+                if status.name == interface.diagnostic_name():
                     counts['overruns'] = values.get('overruns', '?')
                 elif status.name.endswith(': relay'):
                     counts['dropped'] = values.get('/joint_states dropped', '0')

@@ -25,7 +25,7 @@ from pms_driver import interface
 from pms_ident import identify_cli
 from pms_ident.bag import BagWriter, make_qos_profile
 from pms_ident.excitation import Program, load_program
-from pms_ident.experiment_node import EXIT_INTERRUPTED, SEGMENTS_QOS
+from pms_ident.experiment_node import SEGMENTS_QOS
 from pms_ident.identifier_node import MODEL_QOS
 from pms_ident.segment_marks import SEGMENTS_TOPIC, decode_mark
 from pms_sim.first_order import load_model
@@ -199,7 +199,7 @@ def test_an_interrupted_experiment_closes_its_segment_and_leaves_zero_volts(laun
                                 for m in listener.decoded_marks()),
                         message='the 1 V step and its start mark')
     process.process.send_signal(signal.SIGINT)
-    assert process.wait(timeout=30.0) == EXIT_INTERRUPTED
+    assert process.wait(timeout=30.0) == 0  # a clean stop, as launch expects
     count = len(listener.samples)
     ros_node.spin_until(lambda: any(msg.effort[0] == 0.0 for msg in listener.samples[count:]),
                         message='0 V after the interruption')

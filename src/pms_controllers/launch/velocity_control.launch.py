@@ -1,7 +1,8 @@
 """``ros2 launch pms_controllers velocity_control.launch.py``: driver + velocity controller.
 
 The driver comes from ``pms_driver/launch/sim.launch.py`` (its arguments ``backend``,
-``preset``, ``rate_hz``, ``time_mode`` pass through: includes are not scoped). The
+``preset``, ``rate_hz``, ``time_mode``, ``seed`` pass through: includes are not scoped);
+``namespace`` puts driver and controller in one rig's namespace (``/rig2``). The
 controller's gains come from ``params_file`` (default: the installed
 ``config/velocity_controller.yaml``, the ideal-model PI with setpoint weighting design);
 ``setpoint`` [rad/s] is its start-up setpoint, and its first-sample dt is 1 / rate_hz.
@@ -22,6 +23,8 @@ from launch_ros.substitutions import FindPackageShare
 def generate_launch_description():
     """Return the driver include, the velocity controller node and the launch arguments."""
     arguments = [
+        DeclareLaunchArgument('namespace', default_value='',
+                              description='namespace of the rig, e.g. /rig2 (empty: none)'),
         DeclareLaunchArgument(
             'params_file', description='velocity controller parameter file (gains)',
             default_value=PathJoinSubstitution(
@@ -33,7 +36,7 @@ def generate_launch_description():
         PathJoinSubstitution([FindPackageShare('pms_driver'), 'launch', 'sim.launch.py'])))
     controller = Node(
         package='pms_controllers', executable='velocity_controller',
-        name='velocity_controller', output='screen',
+        name='velocity_controller', output='screen', namespace=LaunchConfiguration('namespace'),
         parameters=[LaunchConfiguration('params_file'), {
             'setpoint': ParameterValue(LaunchConfiguration('setpoint'), value_type=float),
             'sample_period': ParameterValue(

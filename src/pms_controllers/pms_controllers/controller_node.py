@@ -39,6 +39,16 @@ the last voltage without a measurement would be unsafe, and the driver's watchdo
 0 V after its ``command_timeout`` (in lockstep the driver steps on its
 ``lockstep_timeout``).
 
+Anti-windup from the applied voltage
+------------------------------------
+Every sample's ``effort`` (the voltage the driver applied over the interval that ended
+at it) goes into the law as ``applied``: when the driver did not apply this controller's
+command (disabled with ``~/enable false``, its watchdog, ``max_voltage``, a second
+commander), the integral is conditioned on what it did apply instead of integrating
+(:class:`~pms_controllers.pid.Pid`, Notes), so the integral never winds up behind a
+driver that limits the plant, and when the driver takes commands again the output goes
+on from the voltage the motor has been getting (bumpless).
+
 Enable and disable
 ------------------
 ``enabled`` false answers the next sample with 0 V once and then stops commanding, so that
@@ -52,15 +62,19 @@ given at launch is a clean step.
 
 Setpoint
 --------
-The active setpoint r is the last one received from either the setpoint topic
-(std_msgs/Float64, [rad/s] or [rad]) or the ``setpoint`` parameter (start-up value and
-quick manual use; it does not follow the topic). A non-finite or out-of-range value is
-refused with a warning and r is kept. The subscription is reliable and volatile
-(``interface.COMMAND_QOS``), compatible with every reliable publisher, volatile or
-transient-local. It is deliberately not transient-local: a transient-local reader does not
-match the volatile writers the contract's COMMAND_QOS (and ``ros2 topic pub`` by default)
-creates, and would silently receive nothing; a controller that starts late starts from its
-``setpoint`` parameter instead.
+One source of truth: the ``setpoint`` parameter *is* the active setpoint r. A message on
+the setpoint topic (std_msgs/Float64, [rad/s] or [rad]) moves r at once, from the next
+sample on, and the parameter follows it (set on the node itself, at most every
+``SETPOINT_SYNC_PERIOD`` = 0.1 s of wall time: a setpoint streamed every sample, e.g. the
+Q13 sine, costs no parameter event per sample), so ``ros2 param get`` / ``dump`` show the
+current setpoint and loading a dump does not move the loop back. ``ros2 param set``
+moves r too (and cancels a topic value not yet copied into the parameter). A non-finite
+or out-of-range value is refused with a warning and r is kept. The subscription is
+reliable and volatile (``interface.COMMAND_QOS``), compatible with every reliable
+publisher, volatile or transient-local. It is deliberately not transient-local: a
+transient-local reader does not match the volatile writers the contract's COMMAND_QOS (and
+``ros2 topic pub`` by default) creates, and would silently receive nothing; a controller
+that starts late starts from its ``setpoint`` parameter instead.
 
 Parameters
 ----------
@@ -110,7 +124,9 @@ from __future__ import annotations
 import dataclasses
 from typing import ClassVar, Optional
 
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension, MultiArrayLayout
 
@@ -118,11 +134,14 @@ from pms_controllers.pid import ANTIWINDUP_STRATEGIES, GapLimits, Pid, PidGains,
 from pms_driver import interface
 from pms_driver.node_tools import Param, ParameterBinding
 
-__all__ = ['GAIN_PARAMETERS', 'STATE_FIELDS', 'Loop', 'ControllerNode', 'controller_params',
-           'gains_from']
+__all__ = ['GAIN_PARAMETERS', 'STATE_FIELDS', 'SETPOINT_SYNC_PERIOD', 'Loop', 'ControllerNode',
+           'controller_params', 'gains_from']
 
 #: The PidGains fields, which are also the ROS parameter names.
 GAIN_PARAMETERS = tuple(field.name for field in dataclasses.fields(PidGains))
+
+#: Wall time between copies of a topic setpoint into the ``setpoint`` parameter [s].
+SETPOINT_SYNC_PERIOD = 0.1
 
 #: Meaning of ``~/state`` ``data[k]`` (see the module docstring for units).
 STATE_FIELDS = ('stamp', 'setpoint', 'measurement', 'error', 'p_term', 'i_term', 'd_term',
@@ -187,8 +206,8 @@ def controller_params(loop: Loop) -> tuple[Param, ...]:
         Param('feedforward_gain', defaults.feedforward_gain,
               f'setpoint feedforward, u += feedforward_gain r [{units["feedforward_gain"]}]',
               limits=(-1e3, 1e3)),
-        Param('setpoint', 0.0, f'setpoint r [{loop.unit}] until a {loop.setpoint_topic} '
-              'message replaces it', limits=(-loop.setpoint_limit, loop.setpoint_limit)),
+        Param('setpoint', 0.0, f'setpoint r [{loop.unit}]; follows the {loop.setpoint_topic} '
+              'topic (within 0.1 s)', limits=(-loop.setpoint_limit, loop.setpoint_limit)),
         Param('enabled', True, 'true: compute and command every sample; false: command 0 V '
               'once, then stop commanding'),
         Param('sample_period', 0.001, 'nominal sample period, the dt of the first sample '
@@ -244,6 +263,7 @@ class ControllerNode(Node):
         self._pid = Pid(gains_from(values), enabled=values['enabled'],
                         gap_limits=gap_limits_from(values))
         self._setpoint = values['setpoint']
+        self._unsynced_setpoint: Optional[float] = None  # from the topic, not yet a parameter
         self._last_stamp_ns: Optional[int] = None
         self._behind_stamp_ns: Optional[int] = None  # an out-of-order sample refused last
         self._refused = 0
@@ -260,6 +280,8 @@ class ControllerNode(Node):
                                  interface.LATEST_SAMPLE_QOS)
         self.create_subscription(Float64, self.loop.setpoint_topic, self._on_setpoint,
                                  interface.COMMAND_QOS)
+        self.create_timer(SETPOINT_SYNC_PERIOD, self._sync_setpoint,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
         gains = self._pid.gains
         self.get_logger().info(
             f'{self.loop.node_name} up: p {gains.p:g}, i {gains.i:g}, d {gains.d:g}, '
@@ -300,6 +322,7 @@ class ControllerNode(Node):
             self._pid.gap_limits = gap_limits_from(values)
         if 'setpoint' in changed:
             self._setpoint = values['setpoint']
+            self._unsynced_setpoint = None  # the parameter is the newest word
         if 'enabled' in changed:
             if values['enabled'] and not self._pid.enabled:
                 self._enable_pending = True  # at the next sample, from its effort
@@ -319,6 +342,14 @@ class ControllerNode(Node):
                                       throttle_duration_sec=1.0)
             return
         self._setpoint = msg.data
+        if msg.data != self._params['setpoint']:
+            self._unsynced_setpoint = msg.data
+
+    def _sync_setpoint(self) -> None:
+        """Copy the topic's setpoint into the ``setpoint`` parameter (so a dump is current)."""
+        value, self._unsynced_setpoint = self._unsynced_setpoint, None
+        if value is not None:
+            self.set_parameters([Parameter('setpoint', value=float(value))])
 
     def _on_sample(self, msg: JointState) -> None:
         sample = interface.read_joint_state(msg)

@@ -258,6 +258,19 @@ class Pid:
     Conditional integration skips the advance when the output would be clamped and the
     advance pushes further into the clamp.
 
+    Anti-windup from the applied voltage: ``step(..., applied=v)`` tells the controller
+    what the plant received over the interval that ends now (the driver's joint_states
+    effort). When v differs from the output the law commanded for that interval (the last
+    output, or the one before it: in realtime a late answer lands one interval later) by
+    more than the DAC resolution, something outside the controller limited the plant
+    (the driver was disabled, its watchdog or ``max_voltage`` cut in, another node
+    commanded): the integral is then conditioned on v, set so that this sample's output
+    equals v, instead of advancing. So a disabled, watchdogged or limited driver never
+    winds the integral up, and when it takes the commands again the output continues from
+    what the plant has been getting (bumpless). Not with ``antiwindup_strategy`` 'none',
+    without integral action (i == 0), over a gap (see :class:`GapLimits`), or at the first
+    sample after start, :meth:`reset` or :meth:`enable` (no interval the law commanded).
+
     The integral is stored in volts (a sum of i e dt), so a change of ``i`` never moves
     the output. A change of ``p``, ``setpoint_weight`` or ``feedforward_gain`` is made
     bumpless too when the new gains have integral action (i > 0): the change of those
@@ -292,6 +305,7 @@ class Pid:
         self._integral = 0.0
         self._rate = 0.0
         self._last: Optional[tuple[float, float]] = None
+        self._previous_output = 0.0  # the output before the last one [V]
         self._state = PidState(enabled=enabled)
 
     @property
@@ -381,6 +395,7 @@ class Pid:
         self._rate = 0.0
         self._last = None
         self._start_output = None
+        self._previous_output = 0.0
         self._state = PidState(enabled=self._enabled)
 
     def step(self, setpoint: float, measurement: float, dt: float, *,
@@ -400,8 +415,10 @@ class Pid:
             given, the derivative uses it instead of a difference quotient of y.
         applied : float, optional
             The voltage the plant received over the interval that ends now [V] (the
-            driver's joint_states effort); after a gap over which it differs from the last
-            output, the integral restarts from 0.
+            driver's joint_states effort). When it differs from what the law commanded,
+            the integral is conditioned on it (anti-windup from the applied voltage, see
+            Notes); after a gap over which it differs from the last output, the integral
+            restarts from 0.
 
         Returns
         -------
@@ -432,6 +449,12 @@ class Pid:
             self._last = None  # the derivative restarts from this sample
             if applied is not None and abs(applied - self._state.output) > _APPLIED_TOLERANCE:
                 self._integral = 0.0  # the plant was not driven by this law: a fresh start
+        # only an interval the law commanded (not the first after start, reset or enable)
+        limited = (applied is not None and self._last is not None and gains.i > 0.0
+                   and self._enabled and gains.antiwindup_strategy != 'none'
+                   and abs(applied - self._state.output) > _APPLIED_TOLERANCE
+                   and abs(applied - self._previous_output) > _APPLIED_TOLERANCE)
+        self._previous_output = self._state.output
         h = min(dt, self._gap_limits.max_integration_dt)
         r, y = float(setpoint), float(measurement)
         error = r - y
@@ -448,6 +471,8 @@ class Pid:
             start = min(max(self._start_output, gains.u_clamp_min), gains.u_clamp_max)
             self._integral = start - p_term - d_term - ff_term if gains.i > 0.0 else 0.0
             self._start_output = None
+        elif limited:  # the plant got `applied`, not the law's output: condition on it
+            self._integral = applied - p_term - d_term - ff_term
         elif gains.i > 0.0 and not gap:
             increment = gains.i * error * h
             if gains.antiwindup_strategy == 'conditional_integration':

@@ -67,8 +67,13 @@ class Harness:
         self.probe.executor.remove_node(self.node)
         self.node.destroy_node()
 
-    def publish(self, k, *, position=0.0, velocity=0.0, effort=0.0):
-        """Publish sample k (stamp k periods) without waiting."""
+    def publish(self, k, *, position=0.0, velocity=0.0, effort=None):
+        """Publish sample k (stamp k periods) without waiting.
+
+        ``effort`` [V] defaults to the last command (a driver that applied what it was told).
+        """
+        if effort is None:
+            effort = self.commands[-1] if self.commands else 0.0
         msg = JointState(name=[interface.JOINT_NAME], position=[position], velocity=[velocity],
                          effort=[effort])
         msg.header.stamp = interface.time_message(k * PERIOD_NS)
@@ -229,6 +234,22 @@ def test_setpoint_topic_sets_r_and_refuses_nan(make_node):
     assert harness.states[-1][COLUMN['setpoint']] == -30.0
 
 
+def test_the_setpoint_parameter_follows_the_topic(make_node):
+    harness = make_node('velocity', setpoint=104.7, **PI)
+    harness.set_setpoint(50.0)
+    # one source of truth: a parameter dump shows what the loop tracks
+    harness.probe.spin_until(lambda: harness.node.get_parameter('setpoint').value == 50.0,
+                             timeout=10.0, message='the setpoint parameter to follow the topic')
+    harness.send(0, velocity=0.0)
+    assert harness.states[-1][COLUMN['setpoint']] == 50.0
+    # a value streamed every sample reaches the parameter as the newest one, once per period
+    for value in (51.0, 52.0, 53.0):
+        harness.set_setpoint(value)
+    harness.probe.spin_until(lambda: harness.node.get_parameter('setpoint').value == 53.0,
+                             timeout=10.0, message='the newest setpoint in the parameter')
+    assert harness.set(setpoint=20.0)[0].successful and harness.node.setpoint == 20.0
+
+
 def test_disable_commands_zero_once_then_silent_and_enable_is_bumpless(make_node):
     harness = make_node('velocity', setpoint=50.0, **PI)
     for k in range(10):
@@ -367,7 +388,7 @@ def test_launch_file_is_thin_and_refers_to_what_exists(path):
                if isinstance(node, ast.ImportFrom)}
     assert modules <= {'launch', 'launch_ros'}
     nodes = calls(tree, 'Node')
-    assert nodes
+    assert nodes or calls(tree, 'IncludeLaunchDescription')
     for node in nodes:
         package, executable = (keyword(node, name).value for name in ('package', 'executable'))
         assert executable in console_scripts(package)
@@ -388,6 +409,8 @@ def test_sim_launch_arguments_match_the_driver_parameters():
     params = {param.name: param for param in DRIVER_PARAMS}
     for call in calls(tree, 'DeclareLaunchArgument'):
         name = call.args[0].value
+        if name == 'namespace':
+            continue  # the node's, not a parameter
         choices = keyword(call, 'choices')
         default = keyword(call, 'default_value').value
         if choices is not None:
@@ -395,8 +418,8 @@ def test_sim_launch_arguments_match_the_driver_parameters():
             assert default in params[name].choices
         else:
             assert type(params[name].default)(default) == params[name].default
-    assert declared(tree) == {'backend', 'preset', 'rate_hz', 'time_mode',
-                              'lockstep_subscribers'}
+    assert declared(tree) == {'namespace', 'backend', 'preset', 'rate_hz', 'time_mode',
+                              'lockstep_subscribers', 'seed'}
     node, = calls(tree, 'Node')
     mapping, = keyword(node, 'parameters').elts
     assert {key.value for key in mapping.keys} <= set(params)
@@ -411,6 +434,69 @@ def test_control_launch_sets_only_controller_parameters(loop):
     for mapping in ast.walk(keyword(node, 'parameters')):
         if isinstance(mapping, ast.Dict):
             assert {key.value for key in mapping.keys} <= names
+
+
+def launch_configuration(value):
+    """Return the name of ``LaunchConfiguration('name')`` in ``value``, else None."""
+    if isinstance(value, ast.Call) and getattr(value.func, 'id', None) == 'LaunchConfiguration':
+        return value.args[0].value
+    return None
+
+
+@pytest.mark.parametrize('path', LAUNCH_FILES, ids=[path.name for path in LAUNCH_FILES])
+def test_every_launch_file_takes_a_namespace_for_all_its_nodes(path):
+    tree = ast.parse(path.read_text())
+    namespace, = [call for call in calls(tree, 'DeclareLaunchArgument')
+                  if call.args[0].value == 'namespace']
+    assert keyword(namespace, 'default_value').value == ''
+    for node in calls(tree, 'Node'):
+        assert launch_configuration(keyword(node, 'namespace')) == 'namespace', \
+            ast.unparse(node)
+    for include in calls(tree, 'IncludeLaunchDescription'):
+        # an include inherits the namespace configuration, or is handed its own
+        arguments = keyword(include, 'launch_arguments')
+        if arguments is not None:
+            mapping, = [node for node in ast.walk(arguments) if isinstance(node, ast.Dict)]
+            assert 'namespace' in {key.value for key in mapping.keys}
+
+
+def test_experiment_record_names_bags_as_ros2_bag_and_stops_without_its_recorder():
+    tree = ast.parse((SRC / 'pms_ident' / 'launch' / 'experiment_record.launch.py').read_text())
+    bag, = [call for call in calls(tree, 'DeclareLaunchArgument') if call.args[0].value == 'bag']
+    assert keyword(bag, 'default_value').value == ''  # the recorder's rosbag2_<time>
+    recorder, = [node for node in calls(tree, 'Node')
+                 if keyword(node, 'executable').value == 'recorder']
+    on_exit = keyword(recorder, 'on_exit')
+    assert on_exit is not None and calls(on_exit, 'Shutdown'), ast.unparse(recorder)
+    output, = [value for mapping in ast.walk(keyword(recorder, 'parameters'))
+               if isinstance(mapping, ast.Dict)
+               for key, value in zip(mapping.keys, mapping.values) if key.value == 'output']
+    # a string, also when empty (an untyped '' would reach the node as a YAML null)
+    assert calls(output, 'ParameterValue') and keyword(output, 'value_type').id == 'str'
+
+
+def test_classroom_launch_starts_each_rig_scoped_in_its_namespace():
+    tree = ast.parse((PACKAGE / 'launch' / 'classroom.launch.py').read_text())
+    assert declared(tree) == {'rigs', 'namespace'}
+    group, = calls(tree, 'GroupAction')
+    assert keyword(group, 'scoped').value is True
+    include, = calls(group, 'IncludeLaunchDescription')
+    join, = calls(tree, 'PathJoinSubstitution')
+    assert share_path(join) == ('pms_controllers', Path('launch', 'velocity_control.launch.py'))
+    mapping, = [node for node in ast.walk(keyword(include, 'launch_arguments'))
+                if isinstance(node, ast.Dict)]
+    rig = dict(zip((key.value for key in mapping.keys), mapping.values))
+    assert set(rig) == {'namespace', 'seed'}
+    # the included file and the driver it includes take these arguments
+    rig_file = ast.parse((PACKAGE / 'launch' / 'velocity_control.launch.py').read_text())
+    assert set(rig) <= declared(rig_file) | declared(ast.parse(SIM_LAUNCH.read_text()))
+    # rig k of N: '/rigk' under the namespace argument
+    function, = [node for node in ast.walk(tree)
+                 if isinstance(node, ast.FunctionDef) and node.name == 'rigs']
+    namespace = ast.unparse(rig['namespace'])
+    assert namespace == "f'{above}/rig{k}'", namespace
+    loop, = [node for node in ast.walk(function) if isinstance(node, ast.comprehension)]
+    assert ast.unparse(loop.iter) == 'range(1, count + 1)'
 
 
 def test_state_layout_labels_every_field():

@@ -353,3 +353,47 @@ def test_after_a_gap_without_the_last_output_the_integral_restarts():
     assert held.state.i_term == integral
     dropped.step(100.0, 40.0, 0.2, applied=0.0)  # its watchdog drove 0 V: start afresh
     assert dropped.state.i_term == 0.0 and dropped.output == pytest.approx(0.01 * 60.0)
+
+
+def drive(pid, samples, *, setpoint, measurement, plant_gets):
+    """Step ``pid`` with the voltage ``plant_gets(commanded)`` reported back as applied."""
+    applied = 0.0
+    for _ in range(samples):
+        applied = plant_gets(pid.step(setpoint, measurement, DT, applied=applied))
+    return applied
+
+
+@pytest.mark.parametrize('strategy', ['back_calculation', 'conditional_integration'])
+@pytest.mark.parametrize('plant_gets, limit', [
+    (lambda u: 0.0, 0.0), (lambda u: min(max(u, -1.0), 1.0), 1.0)],
+    ids=['disabled-driver', 'max_voltage-1V'])
+def test_a_driver_that_limits_the_plant_does_not_wind_the_integral_up(
+        strategy, plant_gets, limit):
+    gains = dataclasses.replace(PI, antiwindup_strategy=strategy)
+    pid, unaware = Pid(gains), Pid(gains)
+    drive(pid, 1000, setpoint=100.0, measurement=0.0, plant_gets=plant_gets)
+    run(unaware, 1000, 100.0, 0.0)
+    step = PI.i * 100.0 * DT  # one sample's integral increment [V]
+    # the output stays within two increments of what the plant gets (a late answer's
+    # allowance); unaware of the driver, the controller sits at (or by) its 2.5 V clamp
+    assert limit - VOLT_TOL <= pid.output <= limit + 2.0 * step
+    assert unaware.output > 2.4
+    assert pid.state.i_term < unaware.state.i_term - 1.0
+
+
+def test_when_the_driver_takes_commands_again_the_output_goes_on_from_the_applied_voltage():
+    pid = Pid(PI)
+    applied = drive(pid, 1000, setpoint=100.0, measurement=0.0, plant_gets=lambda u: 0.0)
+    # re-enabled: the plant gets the commands again; the first ones continue from 0 V
+    first = pid.step(100.0, 0.0, DT, applied=applied)
+    assert abs(first - applied) <= 2.0 * PI.i * 100.0 * DT + VOLT_TOL
+
+
+def test_the_applied_voltage_is_ignored_without_anti_windup_or_a_commanded_interval():
+    none = dataclasses.replace(PI, antiwindup_strategy='none')
+    pid, reference = Pid(none), Pid(none)
+    drive(pid, 50, setpoint=1.0, measurement=0.0, plant_gets=lambda u: 0.0)
+    run(reference, 50, 1.0, 0.0)
+    assert pid.state.i_term == reference.state.i_term
+    fresh = Pid(PI)  # its first sample: no interval it commanded, the plant got 0.8 V
+    assert fresh.step(1.0, 0.0, DT, applied=0.8) == Pid(PI).step(1.0, 0.0, DT)

@@ -29,6 +29,10 @@ class Backend(Protocol):
     #: True when the backend can be stepped faster than real time (``lockstep`` mode)
     supports_lockstep: bool
 
+    @property
+    def device(self) -> str:
+        """The device this backend drives (/diagnostics ``hardware_id``), e.g. 'sim seed 0'."""
+
     def open(self, *, sample_time: float) -> Sample:
         """Connect, drive 0 V, and return the first sample; ``sample_time`` in s."""
 

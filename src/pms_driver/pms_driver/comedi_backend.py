@@ -173,6 +173,11 @@ class ComediBackend:
 
     # -- the Backend Protocol ---------------------------------------------------------------
 
+    @property
+    def device(self) -> str:
+        """The DAQ card's device file ('comedi /dev/comedi0')."""
+        return f'comedi {self._device_path}'
+
     def open(self, *, sample_time: float) -> Sample:
         """Open the card, resolve the channels, drive 0 V; return the first sample.
 

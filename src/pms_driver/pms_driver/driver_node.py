@@ -29,7 +29,17 @@ joint_states reader has acknowledged sample 0, so every node sees every sample. 
 is asymmetric: a reader this writer has matched may not have matched the writer yet; it
 gets the writer's history once it has, but a fast lockstep run would push early samples
 out of the 100-deep history first. An acknowledgement proves the match.) Stamps are sample
-time from 0 s; nodes with ``use_sim_time`` follow /clock.
+time from 0 s; nodes with ``use_sim_time`` follow /clock. Until sample 0 goes out the driver
+logs every 3 s what it waits for (with the counts it sees), and it warns (at most every
+3 s) while samples go unanswered for ``lockstep_timeout``, so a lockstep driver without its
+controller says why it publishes nothing, or only every ``lockstep_timeout``.
+
+Diagnostics
+-----------
+The DiagnosticStatus ``name`` is the node's fully qualified name and the task
+(``/rig2/pms_driver: motor``, :func:`pms_driver.interface.diagnostic_name`), its
+``hardware_id`` the backend's device (``sim seed 0``, ``serial /dev/ttyACM0``,
+``comedi /dev/comedi0``), so rigs that share a domain tell their faults apart.
 
 One commander
 -------------
@@ -75,6 +85,8 @@ BACKENDS = {'sim': SimBackend, 'serial': SerialBackend, 'comedi': ComediBackend}
 
 #: Wall time after which a missing acknowledgement of sample 0 is warned about [s].
 _ACK_WARNING = 5.0
+#: Wall time between the lockstep driver's reports of what it waits for [s].
+_WAIT_REPORT = 3.0
 #: Commands per sample above which /diagnostics reports a flood (WARN) [1].
 _FLOOD_RATIO = 4.0
 #: Thread switch interval of a realtime driver [s] (CPython's default is 5 ms).
@@ -252,9 +264,6 @@ class DriverNode(Node):
             self._published_at = 0.0  # monotonic time of the last sample published [s]
             self._wait_timer = self.create_timer(values['lockstep_timeout'], self._on_wait_timeout)
             self._start_timer = self.create_timer(0.01, self._try_start_lockstep)
-            self.get_logger().info(
-                'lockstep: waiting for a voltage_command publisher and '
-                f'{values["lockstep_subscribers"]} joint_states subscriber(s)')
         else:
             sys.setswitchinterval(_SWITCH_INTERVAL)
             self._thread = threading.Thread(target=self._realtime_loop, daemon=True)
@@ -393,8 +402,16 @@ class DriverNode(Node):
         if self._started:  # the EventsExecutor may deliver queued ticks of a destroyed timer
             return
         if not self._sample_zero_sent:
-            if (self._sample_pub.get_subscription_count() < self._params['lockstep_subscribers']
-                    or self.count_publishers(interface.VOLTAGE_COMMAND) < 1):
+            readers = self._sample_pub.get_subscription_count()
+            commanders = self.count_publishers(interface.VOLTAGE_COMMAND)
+            wanted = self._params['lockstep_subscribers']
+            if readers < wanted or commanders < 1:
+                # repeated: a lockstep driver publishes nothing until its loop is there
+                self.get_logger().info(
+                    f'lockstep: waiting for a voltage_command publisher ({commanders} now) and '
+                    f'{wanted} joint_states reader(s) ({readers} now) before sample 0, e.g. '
+                    'a controller: ros2 run pms_controllers velocity_controller',
+                    throttle_duration_sec=_WAIT_REPORT)
                 return
             self._sample_zero_sent = True
             self._publish_sample(self._sample)
@@ -424,6 +441,12 @@ class DriverNode(Node):
         fresh = time.monotonic() - self._published_at < 0.5 * self._params['lockstep_timeout']
         if self._awaiting and not fresh:
             self._lockstep_timeouts += 1
+            self.get_logger().warning(
+                f'lockstep: no voltage_command answered a sample within lockstep_timeout '
+                f'({self._params["lockstep_timeout"]:g} s), stepping without one '
+                f'({self._lockstep_timeouts} so far; voltage_command publishers: '
+                f'{self._commander_names()})',
+                throttle_duration_sec=_WAIT_REPORT)
             self._advance_lockstep()
 
     def _advance_lockstep(self) -> None:
@@ -562,8 +585,9 @@ class DriverNode(Node):
             'missed_samples': self._missed_samples, 'enabled': gate.enabled,
         }
         values.update({f'device_{key}': value for key, value in self._backend.counters().items()})
-        status = DiagnosticStatus(level=level, name=interface.DIAGNOSTIC_NAME, message=message,
-                                  hardware_id=f'pms-{self._params["backend"]}',
+        status = DiagnosticStatus(level=level, message=message,
+                                  name=interface.diagnostic_name(self.get_fully_qualified_name()),
+                                  hardware_id=self._backend.device,
                                   values=[KeyValue(key=k, value=str(v))
                                           for k, v in values.items()])
         array = DiagnosticArray(status=[status])

@@ -25,17 +25,17 @@ from sensor_msgs.msg import JointState
 from pms_sim.simulator import Sample
 
 __all__ = ['JOINT_NAME', 'JOINT_STATES', 'VOLTAGE_COMMAND', 'VELOCITY_SETPOINT',
-           'POSITION_SETPOINT', 'DIAGNOSTIC_NAME', 'SAMPLE_QOS', 'LATEST_SAMPLE_QOS',
+           'POSITION_SETPOINT', 'DIAGNOSTIC_TASK', 'SAMPLE_QOS', 'LATEST_SAMPLE_QOS',
            'COMMAND_QOS', 'CLOCK_QOS',
-           'joint_state_message', 'read_joint_state', 'time_message']
+           'diagnostic_name', 'joint_state_message', 'read_joint_state', 'time_message']
 
 JOINT_NAME = 'pms_motor'
 JOINT_STATES = 'joint_states'
 VOLTAGE_COMMAND = 'voltage_command'
 VELOCITY_SETPOINT = 'velocity_setpoint'
 POSITION_SETPOINT = 'position_setpoint'
-#: name of the driver's DiagnosticStatus on /diagnostics (values: samples, commands, faults...)
-DIAGNOSTIC_NAME = 'pms_driver: motor'
+#: the task part of the driver's DiagnosticStatus name (diagnostic_updater's "node: task")
+DIAGNOSTIC_TASK = 'motor'
 
 SAMPLE_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
                         history=HistoryPolicy.KEEP_LAST)
@@ -45,6 +45,15 @@ COMMAND_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                          history=HistoryPolicy.KEEP_LAST)
 CLOCK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT,
                        history=HistoryPolicy.KEEP_LAST)
+
+
+def diagnostic_name(driver: str = '/pms_driver') -> str:
+    """Return the /diagnostics status name of the driver node ``driver`` (fully qualified).
+
+    E.g. ``'/rig2/pms_driver: motor'``, so that each rig on a domain reports under its own
+    name.
+    """
+    return f'{driver}: {DIAGNOSTIC_TASK}'
 
 
 def time_message(nanoseconds: int) -> Time:

@@ -175,6 +175,11 @@ class SerialBackend:
 
     # -- the Backend Protocol ---------------------------------------------------------------
 
+    @property
+    def device(self) -> str:
+        """The bridge's serial port ('serial /dev/ttyACM0')."""
+        return f'serial {self._port_name}'
+
     def open(self, *, sample_time: float) -> Sample:
         """Open the port, shake hands, drive 0 V, zero the encoder; return the first sample.
 

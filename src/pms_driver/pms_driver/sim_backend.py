@@ -29,6 +29,11 @@ class SimBackend:
         self._held = 0.0
 
     @property
+    def device(self) -> str:
+        """The simulated rig, named by its noise seed ('sim seed N')."""
+        return f'sim seed {self._seed}'
+
+    @property
     def simulator(self) -> MotorSimulator:
         """The simulator, once :meth:`open` made it."""
         assert self._sim is not None, 'open() first'

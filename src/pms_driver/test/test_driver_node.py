@@ -41,8 +41,9 @@ def make_driver(ros_node):
     """Build DriverNodes (parameter overrides) spun by the probe; stopped at teardown."""
     drivers = []
 
-    def make(**values):
-        node = DriverNode(context=ros_node.node.context, parameter_overrides=overrides(values))
+    def make(namespace=None, **values):
+        node = DriverNode(context=ros_node.node.context, parameter_overrides=overrides(values),
+                          namespace=namespace)
         drivers.append(node)
         ros_node.executor.add_node(node)
         return node
@@ -143,6 +144,17 @@ def test_realtime_publishes_diagnostics_and_watchdog_without_commander(make_driv
     assert not any(key.startswith('device_') for key in values)  # the sim counts nothing
     assert len(listener.samples) > 0
     assert all(sample[3] == 0.0 for sample in listener.samples)
+
+
+def test_diagnostics_name_the_rig_and_its_device(make_driver, ros_node):
+    diagnostics = []
+    ros_node.node.create_subscription(DiagnosticArray, '/diagnostics', diagnostics.append, 10)
+    make_driver(namespace='/rig7', time_mode='realtime', rate_hz=200.0, seed=7)
+    ros_node.spin_until(lambda: diagnostics, message='a diagnostics message')
+    driver, = diagnostics[-1].status
+    assert driver.name == '/rig7/pms_driver: motor'
+    assert driver.name == interface.diagnostic_name('/rig7/pms_driver')
+    assert driver.hardware_id == 'sim seed 7'
 
 
 @pytest.mark.parametrize('values, words', [

@@ -21,8 +21,9 @@ match. After the first 0 the node waits up to 50 ms for the acknowledgements, so
 matched readers the program starts at the next sample and lockstep runs repeat exactly.
 
 Ctrl-C / SIGTERM: the running segment gets an end mark with ``completed: false``, 0 is
-published, and the node exits with code 130. (The node takes SIGINT and SIGTERM over from
-rclpy, whose handler would shut the context down before 0 could be sent.)
+published, and the node exits with code 0 after that clean stop, as every node does
+(``ros2 launch`` reports "finished cleanly"; the log says where the program was
+interrupted). :func:`pms_driver.node_tools.run_node` keeps the context valid until then.
 
 Parameters (read-only: a program is fixed once it runs): ``program_file`` (a YAML file, see
 :func:`pms_ident.excitation.load_program`; its values become the defaults of the program
@@ -34,10 +35,8 @@ parameters, which ``-p`` still overrides) and the program parameters of
 
 from __future__ import annotations
 
-import signal
 import time
 
-import rclpy.signals
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.exceptions import ParameterException
@@ -53,15 +52,13 @@ from pms_ident.excitation import (
     load_program)
 from pms_ident.segment_marks import SEGMENTS_TOPIC, SegmentMark, encode_mark
 
-__all__ = ['SEGMENTS_QOS', 'EXIT_INTERRUPTED', 'ExperimentNode', 'main']
+__all__ = ['SEGMENTS_QOS', 'ExperimentNode', 'main']
 
 #: Segment marks: reliable, transient local, 1000 deep, so a recorder or identifier that
 #: joins late still gets every mark of a program of up to 500 segments.
 SEGMENTS_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                           durability=DurabilityPolicy.TRANSIENT_LOCAL,
                           history=HistoryPolicy.KEEP_LAST)
-#: Exit code of an experiment stopped by SIGINT or SIGTERM before it was done.
-EXIT_INTERRUPTED = 130
 #: Wall time to wait for the last command and marks to be acknowledged on exit [s].
 _FLUSH_TIMEOUT = 5.0
 #: Wall time to wait for the acknowledgements of the first 0 sent before the program [s]:
@@ -141,9 +138,6 @@ class ExperimentNode(Node):
         self._waiting_since: float | None = None
         self._reader_poll = self.create_timer(_READER_POLL, self._answer_held_sample,
                                               clock=Clock(clock_type=ClockType.STEADY_TIME))
-        rclpy.signals.uninstall_signal_handlers()
-        signal.signal(signal.SIGINT, self._on_signal)
-        signal.signal(signal.SIGTERM, self._on_signal)
         self.get_logger().info(
             f'program{" from " + source if source else ""}: {self._runner.count} segments, '
             f'{program.duration:.4g} s planned ({", ".join(program.sequence)}); waiting for '
@@ -206,12 +200,6 @@ class ExperimentNode(Node):
         if first:
             self._command_pub.wait_for_all_acked(Duration(seconds=_FIRST_ACK_WAIT))
 
-    def _on_signal(self, signum: int, _frame) -> None:
-        """Stop spinning; :meth:`on_exit` then sends 0 while the context still works."""
-        if self.exit_code is None:
-            self.get_logger().warning(f'{signal.Signals(signum).name}: stopping the experiment')
-            self.exit_code = EXIT_INTERRUPTED
-
     def _publish_marks(self, marks: tuple[SegmentMark, ...]) -> None:
         for mark in marks:
             self._marks_pub.publish(String(data=encode_mark(mark)))
@@ -235,7 +223,7 @@ class ExperimentNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    """Run the experiment node; return 0 when the program is done."""
+    """Run the experiment node; return 0 when the program is done or after Ctrl-C."""
     return run_node(ExperimentNode, args)
 
 

@@ -23,7 +23,11 @@ A chunk is written to the file once it holds ``chunk_size`` bytes or spans
 ``metadata.yaml`` (atomically, with the true counts) every ``chunk_duration`` of wall time
 as well, so a SIGKILL loses at most the last ``chunk_duration`` (0.2 s by default) of
 messages written, plus those still in flight to the recorder; ``bag-repair`` turns what
-is left into a complete bag. SIGINT: the messages already received are taken and
+is left into a complete bag. The bag directory is ``output``; without one (the parameter
+unset or empty, as the launch files leave it) it is named as ``ros2 bag record`` names
+bags, ``rosbag2_YYYY_MM_DD-HH_MM_SS`` (local start time, :func:`default_output`). An
+existing directory is never overwritten: the recorder stops with one line and exit code 1
+(a launch file stops the launch then). SIGINT: the messages already received are taken and
 written, then the bag is closed (``metadata.yaml`` with the final counts). A write
 error (full disk, file size limit, I/O error): recording stops, the bag is closed with
 what is on disk, one ERROR line says so, and the node exits with code 1.
@@ -73,7 +77,8 @@ def recorder_params() -> tuple[Param, ...]:
     return (
         Param('topics', list(DEFAULT_TOPICS), 'topics to record; relative names are resolved '
               'in the node namespace (e.g. add /diagnostics)', read_only=True),
-        Param('output', default_output(), 'bag directory to create (must not exist)',
+        Param('output', default_output(), 'bag directory to create (must not exist); empty: '
+              'rosbag2_YYYY_MM_DD-HH_MM_SS of the start time, as ros2 bag record',
               read_only=True),
         Param('custom_data', '', 'YAML mapping stored as the bag metadata custom_data '
               '(e.g. the experiment program and node parameters)', read_only=True),
@@ -191,7 +196,7 @@ class RecorderNode(Node):
         except ValueError as error:
             raise StartupError(f'parameter {error}') from None
         try:
-            self._bag = BagWriter(values['output'], custom_data=custom_data,
+            self._bag = BagWriter(values['output'] or default_output(), custom_data=custom_data,
                                   chunk_size=values['chunk_size'],
                                   chunk_duration=values['chunk_duration'])
         except BagError as error:

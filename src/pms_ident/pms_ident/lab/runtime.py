@@ -63,7 +63,7 @@ class Monitor:
     """The lab's own rclpy node: follows joint_states for progress and calls services."""
 
     def __init__(self, domain: int) -> None:
-        self._driver_status = interface.DIAGNOSTIC_NAME
+        self._driver_status = interface.diagnostic_name()
         self.context = rclpy.context.Context()
         rclpy.init(context=self.context, domain_id=domain)
         self.node = rclpy.create_node('lab_monitor', context=self.context)
