@@ -24,6 +24,7 @@ import numpy as np
 import pytest
 import yaml
 from std_msgs.msg import Float64, Float64MultiArray
+from std_srvs.srv import SetBool
 
 from pms_controllers.controller_node import STATE_FIELDS
 from pms_controllers.simulation import FirstOrderPlant, measured_step_metrics, simulate_discrete
@@ -370,6 +371,36 @@ def test_velocity_loop_rides_through_sample_gaps(design, launch, ros_node):
     column = COLUMN['sample_gaps']
     # the gaps longer than max_gap_periods (10 periods, the default) were counted
     assert states[-1, column] == sum(gap + 1 > 10 for gap in GAPS_MS)
+
+
+def test_a_disabled_driver_does_not_wind_the_controller_up(design, launch, ros_node):
+    directory, numbers = design
+    pi = numbers['velocity_pi']
+    run = LoopRun(launch, ros_node, 'velocity_controller', params={'setpoint': VELOCITY_STEP},
+                  param_files=[gains_file(directory, 'velocity')])
+    enable = ros_node.node.create_client(SetBool, '/pms_driver/enable')
+    run.collect(500)  # settled at the setpoint
+    assert ros_node.call(enable, SetBool.Request(data=False)).success
+    ros_node.spin_until(lambda: run.listener.samples[-1][3] == 0.0, message='0 V applied')
+    off = len(run.listener.samples) - 1
+    # 1 s of sample time on 0 V while the error is the whole setpoint (the motor stops)
+    ros_node.spin_until(lambda: len(run.listener.samples) > off + round(RATE),
+                        message='1 s disabled')
+    assert ros_node.call(enable, SetBool.Request(data=True)).success
+    ros_node.spin_until(lambda: run.listener.samples[-1][3] != 0.0, message='commands again')
+    on = len(run.listener.samples) - 1
+    data, rows = run.collect(on + 700)
+    run.stop()
+    # the integral was conditioned on the 0 V applied: the command stayed within a few
+    # samples' integral increments of 0 V (two, the late-answer allowance, and the change
+    # of the P term) instead of sitting in the 2.5 V clamp
+    disabled = rows[off + 2:on - 1]
+    assert np.all(disabled[:, COLUMN['output']] < 3.0 * pi['i'] * VELOCITY_STEP * DT)
+    # re-enabled bumplessly, the step from rest meets the specification again
+    again = measured_step_metrics(data[on:, 0] - data[on, 0], data[on:, 2], window=TACH_WINDOW)
+    print(f'\nafter 1 s disabled: overshoot {again["Overshoot"]:.2f} % (spec '
+          f'{pi["max_overshoot"]} %), first command {data[on, 3]:.3f} V')
+    assert again['Overshoot'] < pi['max_overshoot']
 
 
 # ---- realtime: the sim backend and the serial bridge (emulator on a pty) -----------------
