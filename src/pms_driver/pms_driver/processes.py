@@ -117,18 +117,21 @@ class NodeProcess:
         Environment (default: this process's).
     log_path : path, optional
         File that receives stdout and stderr (default: inherited).
+    cwd : path, optional
+        Working directory (default: this process's).
     """
 
     def __init__(self, package: str, executable: str, arguments: Sequence[str] = (), *,
                  env: Mapping[str, str] | None = None, log_path: str | Path | None = None,
-                 stdout: int | None = None) -> None:
+                 stdout: int | None = None, cwd: str | Path | None = None) -> None:
         self.name = f'{package}/{executable}'
         command = [str(executable_path(package, executable)), *arguments]
         self._log = open(log_path, 'ab') if log_path is not None else None
         out = self._log if self._log is not None else stdout
         self.process = subprocess.Popen(
             command, env=dict(env) if env is not None else None, stdout=out,
-            stderr=subprocess.STDOUT if out is not None else None, stdin=subprocess.DEVNULL)
+            stderr=subprocess.STDOUT if out is not None else None, stdin=subprocess.DEVNULL,
+            cwd=cwd)
 
     @property
     def pid(self) -> int:
