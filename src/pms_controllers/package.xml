@@ -13,7 +13,8 @@
   <exec_depend>pms_driver</exec_depend>
   <exec_depend>pms_sim</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
-  <exec_depend>python3-control</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
+  <!-- pip: control (no rosdep key; pinned in requirements.txt, see README) -->
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
 

@@ -19,6 +19,7 @@
   <exec_depend>pms_sim</exec_depend>
   <exec_depend>python3-serial</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <!-- optional: python3-comedilib, only for backend comedi (imported when it starts) -->
 
   <test_depend>python3-pytest</test_depend>
 

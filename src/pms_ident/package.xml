@@ -22,7 +22,9 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
-  <!-- pip: foxglove-sdk (requirements.txt); no rosdep key -->
+  <exec_depend>python3-zstandard</exec_depend>
+  <exec_depend>python3-lz4</exec_depend>
+  <!-- pip: rosbags, mcap, control, foxglove-sdk (no rosdep key; pinned in requirements.txt, see README) -->
 
   <test_depend>python3-pytest</test_depend>
 

@@ -11,7 +11,7 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
-  <exec_depend>python3-control</exec_depend>
+  <!-- pip: control (no rosdep key; pinned in requirements.txt, see README) -->
 
   <test_depend>python3-pytest</test_depend>
 
