@@ -262,6 +262,7 @@ class DriverNode(Node):
             self._sample_zero_sent = False
             self._sample_zero_answered = False
             self._published_at = 0.0  # monotonic time of the last sample published [s]
+            self._timeout_reported = -math.inf  # monotonic time of the last timeout warning
             self._wait_timer = self.create_timer(values['lockstep_timeout'], self._on_wait_timeout)
             self._start_timer = self.create_timer(0.01, self._try_start_lockstep)
         else:
@@ -441,12 +442,14 @@ class DriverNode(Node):
         fresh = time.monotonic() - self._published_at < 0.5 * self._params['lockstep_timeout']
         if self._awaiting and not fresh:
             self._lockstep_timeouts += 1
-            self.get_logger().warning(
-                f'lockstep: no voltage_command answered a sample within lockstep_timeout '
-                f'({self._params["lockstep_timeout"]:g} s), stepping without one '
-                f'({self._lockstep_timeouts} so far; voltage_command publishers: '
-                f'{self._commander_names()})',
-                throttle_duration_sec=_WAIT_REPORT)
+            now = time.monotonic()
+            if now - self._timeout_reported >= _WAIT_REPORT:  # the graph query only then
+                self._timeout_reported = now
+                self.get_logger().warning(
+                    f'lockstep: no voltage_command answered a sample within lockstep_timeout '
+                    f'({self._params["lockstep_timeout"]:g} s), stepping without one '
+                    f'({self._lockstep_timeouts} so far; voltage_command publishers: '
+                    f'{self._commander_names()})')
             self._advance_lockstep()
 
     def _advance_lockstep(self) -> None:

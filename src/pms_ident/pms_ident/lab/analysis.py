@@ -30,9 +30,9 @@ __all__ = ['read_run', 'identification_results', 'table1_validation', 'open_loop
            'closed_loop_comparison']
 
 
-def read_run(bag: Path) -> dict[str, np.ndarray]:
+def read_run(bag: Path, *, topic: str = '/joint_states') -> dict[str, np.ndarray]:
     """Return t [s from the first sample], position, velocity, voltage of a recorded run."""
-    states = read_joint_states(bag)
+    states = read_joint_states(bag, topic=topic)
     t = (states.stamp_ns - states.stamp_ns[0]) * 1e-9
     return {'t': t, 'position': states.position, 'velocity': states.velocity,
             'voltage': states.effort}
@@ -44,7 +44,8 @@ def identification_results(options: LabOptions, run: dict[str, Any]):
     Returns the result and, per method, the largest relative difference of k and tau from
     the model the identifier node wrote from the live topics.
     """
-    result = pipeline.identify([read_recording(str(run['bag']))], validation_amplitude=2.5)
+    result = pipeline.identify([read_recording(str(run['bag']), **options.recorded_topics())],
+                               validation_amplitude=2.5)
     models_dir = options.output / 'models'
     pipeline.write_outputs(result, models_dir)
     agreement = {}
@@ -136,8 +137,8 @@ def loop_delay(options: LabOptions) -> float:
 
 
 def closed_loop_comparison(*, model, dead_time: float,
-                           cases: dict[str, tuple[str, Any, Path, float | dict]]
-                           ) -> dict[str, Any]:
+                           cases: dict[str, tuple[str, Any, Path, float | dict]],
+                           options: LabOptions) -> dict[str, Any]:
     """Rig (bag) versus simulation for each closed loop run.
 
     ``cases``: name -> (loop, gains, bag, what): ``what`` is the setpoint step [rad/s or
@@ -148,15 +149,16 @@ def closed_loop_comparison(*, model, dead_time: float,
     """
     delay_free = dataclasses.replace(model, delay=0.0)
     comparison = {}
+    topics = options.recorded_topics()
     for name, (loop, gains, bag, what) in cases.items():
         step = None if isinstance(what, dict) else what
-        data = read_run(bag)
+        data = read_run(bag, topic=topics['joint_states_topic'])
         if step is not None:
             data = _from_first_command(data)
         y = data['velocity'] if loop == 'velocity' else data['position']
         t = data['t']
         if step is None:
-            setpoint, inside = _sine_setpoint(bag, t)
+            setpoint, inside = _sine_setpoint(bag, t, topics=topics)
             # the program's sinusoid only: from rest to the end of its last segment
             last = int(np.flatnonzero(inside)[-1]) + 1 if inside.any() else t.size
             t, y, setpoint = t[:last], y[:last], setpoint[:last]
@@ -207,12 +209,13 @@ def _from_first_command(data: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     return cut
 
 
-def _sine_setpoint(bag: Path, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _sine_setpoint(bag: Path, t: np.ndarray, *, topics: dict[str, str]
+                   ) -> tuple[np.ndarray, np.ndarray]:
     """Rebuild the setpoint the experiment commanded from its recorded segment marks.
 
     Returns the setpoint at ``t`` and the mask of the samples inside its segments.
     """
-    recording = read_recording(str(bag))
+    recording = read_recording(str(bag), **topics)
     segments = segments_from_marks(recording.marks)
     absolute = recording.stamp_ns[:t.size] * 1e-9
     setpoint = np.zeros_like(t)

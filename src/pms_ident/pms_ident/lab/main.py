@@ -6,6 +6,7 @@ See :mod:`pms_ident.lab` for what the lab does.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import shutil
 import sys
@@ -26,7 +27,10 @@ from pms_ident.lab.options import LabError, LabOptions
 from pms_ident.lab.runtime import Monitor
 from pms_ident.lab.stages import closed_loop_stage, open_loop_stage
 
-__all__ = ['main', 'run_lab']
+__all__ = ['MAX_DOMAIN', 'environment_domain', 'main', 'run_lab']
+
+#: Largest ROS_DOMAIN_ID that is safe on every platform (the ROS 2 documentation's 101).
+MAX_DOMAIN = 101
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -40,18 +44,30 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--serial-port', default='', help='bridge device for --backend serial')
     parser.add_argument('--quick', action='store_true', help='shorter experiments (CI)')
     parser.add_argument('--seed', type=int, default=1, help='simulator noise seed')
+    parser.add_argument('--namespace', default='',
+                        help="the rig's namespace, e.g. /rig2 (default: none)")
+    parser.add_argument('--domain', type=int, choices=range(0, MAX_DOMAIN + 1),
+                        metavar=f'0-{MAX_DOMAIN}',
+                        help='ROS_DOMAIN_ID to run on (default: ROS_DOMAIN_ID if set, else a '
+                        'free private one of 71-100)')
     args = parser.parse_args(argv)
     if args.backend == 'serial' and not args.serial_port:
         parser.error('--backend serial needs --serial-port')
-    options = LabOptions(output=args.output, backend=args.backend, preset=args.preset,
-                         rate_hz=args.rate, quick=args.quick, serial_port=args.serial_port,
-                         seed=args.seed)
+    try:
+        options = LabOptions(output=args.output, backend=args.backend, preset=args.preset,
+                             rate_hz=args.rate, quick=args.quick, serial_port=args.serial_port,
+                             seed=args.seed, namespace=args.namespace)
+        domain = args.domain if args.domain is not None else environment_domain(os.environ)
+    except LabError as error:
+        parser.error(str(error))
     started = time.monotonic()
     try:
-        with reserve_domain(first=101 - 30, last=100) as domain:
+        with (contextlib.nullcontext(domain) if domain is not None
+              else reserve_domain(first=101 - 30, last=100)) as domain:
             env = {**os.environ, 'ROS_DOMAIN_ID': str(domain),
                    'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', 'PYTHONUNBUFFERED': '1'}
-            print(f'lab: ROS domain {domain}, backend {options.backend}'
+            where = f', namespace {options.namespace}' if options.namespace else ''
+            print(f'lab: ROS domain {domain}{where}, backend {options.backend}'
                   f'{" (" + options.preset + ", lockstep)" if options.lockstep else ""}, '
                   f'{options.rate_hz:g} Hz, report in {options.output}/', flush=True)
             page = run_lab(options, env=env, domain=domain)
@@ -65,6 +81,23 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def environment_domain(environ: dict) -> int | None:
+    """Return the ROS_DOMAIN_ID ``environ`` sets explicitly, or None when it is unset or empty.
+
+    Raises
+    ------
+    LabError
+        It is set to something that is not a domain id (0-101).
+    """
+    text = environ.get('ROS_DOMAIN_ID', '').strip()
+    if not text:
+        return None
+    if not text.isdigit() or int(text) > MAX_DOMAIN:
+        raise LabError(f'ROS_DOMAIN_ID={text!r} is not a domain id 0-{MAX_DOMAIN}: fix or unset '
+                       'it, or give --domain')
+    return int(text)
+
+
 def run_lab(options: LabOptions, *, env: dict, domain: int) -> Path:
     """Run every stage, analyse, and write the report; return the page's path."""
     out = options.output
@@ -73,7 +106,7 @@ def run_lab(options: LabOptions, *, env: dict, domain: int) -> Path:
         shutil.rmtree(out / 'logs')
     print('Q1-Q4 modelling', flush=True)
     results, curves = answers.modelling()
-    monitor = Monitor(domain)
+    monitor = Monitor(domain, namespace=options.namespace)
     try:
         open_loop = open_loop_stage(options, env=env, monitor=monitor)
         identification, agreement = identification_results(options, open_loop)
@@ -124,7 +157,7 @@ def run_lab(options: LabOptions, *, env: dict, domain: int) -> Path:
              'position_real_loop': ('position', real_loop, runs['position_real_loop'],
                                     POSITION_STEP)}
     comparison = closed_loop_comparison(model=model, dead_time=design.velocity_pi.dead_time,
-                                        cases=cases)
+                                        cases=cases, options=options)
     return write_handout_page(
         options, results=results, curves=curves, open_loop=open_loop,
         program=open_loop_program_run(open_loop['program']), identification=identification,

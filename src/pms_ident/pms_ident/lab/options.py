@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Any
+
+from pms_ident.segment_marks import SEGMENTS_TOPIC
 
 __all__ = ['LabError', 'LabOptions']
 
@@ -31,11 +34,18 @@ class LabOptions:
         Device of the serial bridge (backend 'serial').
     seed : int
         Simulator noise seed.
+    namespace : str
+        The rig's namespace (``/rig2``; empty: none): every node of the lab runs in it.
+
+    Raises
+    ------
+    LabError
+        ``namespace`` is not a ROS namespace.
     """
 
     def __init__(self, *, output: str | Path, backend: str = 'sim',
                  preset: str = 'virtual_pms', rate_hz: float = 1000.0, quick: bool = False,
-                 serial_port: str = '', seed: int = 1) -> None:
+                 serial_port: str = '', seed: int = 1, namespace: str = '') -> None:
         self.output = Path(output)
         self.backend = backend
         self.preset = preset
@@ -43,6 +53,23 @@ class LabOptions:
         self.quick = quick
         self.serial_port = serial_port
         self.seed = seed
+        self.namespace = '/' + namespace.strip('/') if namespace.strip('/') else ''
+        if not re.fullmatch(r'(/[A-Za-z][A-Za-z0-9_]*)*', self.namespace):
+            raise LabError(f'namespace {namespace!r}: give a ROS namespace such as /rig2 '
+                           '(letters, digits and _, each part starting with a letter)')
+
+    def qualified(self, name: str) -> str:
+        """Return the fully qualified name of the relative topic or service ``name``."""
+        return f'{self.namespace}/{name}'
+
+    def recorded_topics(self) -> dict[str, str]:
+        """Return the topics of the rig's bags, as ``identify_cli.read_recording`` takes them."""
+        return {'joint_states_topic': self.qualified('joint_states'),
+                'segments_topic': self.qualified(SEGMENTS_TOPIC)}
+
+    def remappings(self) -> dict[str, str]:
+        """Return the remapping that puts a node in the rig's namespace ({} for none)."""
+        return {'__ns': self.namespace} if self.namespace else {}
 
     @property
     def lockstep(self) -> bool:

@@ -62,11 +62,12 @@ class Progress:
 class Monitor:
     """The lab's own rclpy node: follows joint_states for progress and calls services."""
 
-    def __init__(self, domain: int) -> None:
-        self._driver_status = interface.diagnostic_name()
+    def __init__(self, domain: int, *, namespace: str = '') -> None:
+        self._driver_status = interface.diagnostic_name(f'{namespace}/pms_driver')
         self.context = rclpy.context.Context()
         rclpy.init(context=self.context, domain_id=domain)
-        self.node = rclpy.create_node('lab_monitor', context=self.context)
+        self.node = rclpy.create_node('lab_monitor', namespace=namespace or None,
+                                      context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.restart()
@@ -188,8 +189,14 @@ class Stage:
         by itself for a reader of what it drives) starts.
         """
         readers = len(observers) + len(actors) + 1
-        driver = ('pms_driver', 'driver',
-                  {'parameters': options.driver_parameters(subscribers=readers)})
+        remap = options.remappings()  # every node in the rig's namespace
+        observers, actors = ([(package, executable, {
+                                  **kwargs, 'remappings': {**kwargs.get('remappings', {}),
+                                                           **remap}})
+                              for package, executable, kwargs in group]
+                             for group in (observers, actors))
+        driver = ('pms_driver', 'driver', {
+            'parameters': options.driver_parameters(subscribers=readers), 'remappings': remap})
         if options.lockstep:
             for package, executable, kwargs in observers:
                 self.start(package, executable, **kwargs)
@@ -200,11 +207,11 @@ class Stage:
         self.start(driver[0], driver[1], **driver[2])
         for package, executable, kwargs in observers:
             self.start(package, executable, **kwargs)
-            monitor.wait_for_reader('/joint_states', executable)
+            monitor.wait_for_reader(options.qualified('joint_states'), executable)
         started = []
         for package, executable, kwargs in actors:
             started.append(self.start(package, executable, **kwargs))
-            monitor.wait_for_reader('/joint_states', executable)
+            monitor.wait_for_reader(options.qualified('joint_states'), executable)
             if executable.endswith('_controller'):
                 monitor.wait_for_driver_commands()
         monitor.restart()  # the experiment begins now, not when the driver did
