@@ -3,7 +3,7 @@
 ``ros2 launch`` is not installable here, so what the launch files do is done with the
 executables they start: Ctrl-C ends every executable with exit code 0 after a clean stop
 (``ros2 launch`` reports "finished cleanly"); a lockstep driver alone says what it waits
-for; a recorder without a bag name names its bag as ``ros2 bag record`` does; three rigs
+for, and that it steps on its timeout once nothing answers; a recorder without a bag name names its bag as ``ros2 bag record`` does; three rigs
 in ``/rig1`` .. ``/rig3`` (``-r __ns:=/rigK``, as ``classroom.launch.py`` starts them) on
 one domain track their own setpoints and report under their own /diagnostics names. The
 launch files themselves are checked statically in
@@ -118,6 +118,18 @@ def test_a_lockstep_driver_alone_says_what_it_waits_for(launch, ros_node):
     Listener(ros_node)  # one reader: the report follows the count
     ros_node.spin_until(lambda: '(1 now) before sample 0' in driver.log_path.read_text(),
                         timeout=30.0, message='the report with one reader')
+
+
+def test_a_lockstep_driver_left_without_answers_says_it_steps_on_its_timeout(launch, ros_node):
+    listener = Listener(ros_node, answer=lambda k: 0.0 if k < 5 else None)  # then silent
+    driver = launch('pms_driver', 'driver', params={'time_mode': 'lockstep',
+                                                    'lockstep_timeout': 0.05})
+    warning = ('no voltage_command answered a sample within lockstep_timeout (0.05 s), '
+               'stepping without one')
+    ros_node.spin_until(lambda: warning in driver.log_path.read_text(), timeout=30.0,
+                        message='the lockstep timeout warning')
+    assert 'voltage_command publishers: /test_probe' in driver.log_path.read_text()
+    assert len(listener.samples) > 5  # it stepped on without the answers
 
 
 RIG_SETPOINTS = {1: 40.0, 2: 80.0, 3: 120.0}  # [rad/s]
