@@ -3,11 +3,11 @@
 ``ros2 launch`` is not installable here, so what the launch files do is done with the
 executables they start: Ctrl-C ends every executable with exit code 0 after a clean stop
 (``ros2 launch`` reports "finished cleanly"); a lockstep driver alone says what it waits
-for, and that it steps on its timeout once nothing answers; a recorder without a bag name names its bag as ``ros2 bag record`` does; three rigs
-in ``/rig1`` .. ``/rig3`` (``-r __ns:=/rigK``, as ``classroom.launch.py`` starts them) on
-one domain track their own setpoints and report under their own /diagnostics names. The
-launch files themselves are checked statically in
-src/pms_controllers/test/test_controller_node.py.
+for, and that it steps on its timeout once nothing answers; a recorder without a bag name
+names its bag as ``ros2 bag record`` does; three rigs in ``/rig1`` .. ``/rig3``
+(``-r __ns:=/rigK``, as ``classroom.launch.py`` starts them) on one domain track their own
+setpoints and report under their own /diagnostics names. The launch files themselves are
+checked statically in src/pms_controllers/test/test_controller_node.py.
 """
 
 import re
