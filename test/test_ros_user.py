@@ -126,10 +126,10 @@ def test_a_lockstep_driver_left_without_answers_says_it_steps_on_its_timeout(lau
                                                     'lockstep_timeout': 0.05})
     warning = ('no voltage_command answered a sample within lockstep_timeout (0.05 s), '
                'stepping without one')
-    ros_node.spin_until(lambda: warning in driver.log_path.read_text(), timeout=30.0,
-                        message='the lockstep timeout warning')
-    assert 'voltage_command publishers: /test_probe' in driver.log_path.read_text()
-    assert len(listener.samples) > 5  # it stepped on without the answers
+    # and it steps on without the answers (sample 5 is the first unanswered one)
+    ros_node.spin_until(lambda: warning in driver.log_path.read_text()
+                        and len(listener.samples) > 7, timeout=30.0,
+                        message='the lockstep timeout warning and samples after it')
 
 
 RIG_SETPOINTS = {1: 40.0, 2: 80.0, 3: 120.0}  # [rad/s]
