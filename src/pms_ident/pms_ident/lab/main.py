@@ -6,6 +6,7 @@ See :mod:`pms_ident.lab` for what the lab does.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import shutil
 import sys
@@ -28,7 +29,10 @@ from pms_ident.lab.options import LabError, LabOptions
 from pms_ident.lab.runtime import Monitor
 from pms_ident.lab.stages import closed_loop_stage, open_loop_stage
 
-__all__ = ['main', 'run_lab']
+__all__ = ['MAX_DOMAIN', 'environment_domain', 'main', 'run_lab']
+
+#: Largest ROS_DOMAIN_ID that is safe on every platform (the ROS 2 documentation's 101).
+MAX_DOMAIN = 101
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -45,19 +49,31 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--live', action='store_true',
                         help='serve the live view (Foxglove WebSocket) of the running lab')
     parser.add_argument('--live-port', type=int, default=8765, help='port of the live view')
+    parser.add_argument('--namespace', default='',
+                        help="the rig's namespace, e.g. /rig2 (default: none)")
+    parser.add_argument('--domain', type=int, choices=range(0, MAX_DOMAIN + 1),
+                        metavar=f'0-{MAX_DOMAIN}',
+                        help='ROS_DOMAIN_ID to run on (default: ROS_DOMAIN_ID if set, else a '
+                        'free private one of 71-100)')
     args = parser.parse_args(argv)
     if args.backend == 'serial' and not args.serial_port:
         parser.error('--backend serial needs --serial-port')
-    options = LabOptions(output=args.output, backend=args.backend, preset=args.preset,
-                         rate_hz=args.rate, quick=args.quick, serial_port=args.serial_port,
-                         seed=args.seed)
+    try:
+        options = LabOptions(output=args.output, backend=args.backend, preset=args.preset,
+                             rate_hz=args.rate, quick=args.quick, serial_port=args.serial_port,
+                             seed=args.seed, namespace=args.namespace)
+        domain = args.domain if args.domain is not None else environment_domain(os.environ)
+    except LabError as error:
+        parser.error(str(error))
     started = time.monotonic()
     print(f'lab: {default_to_local_discovery()}', flush=True)  # the lab's own monitor node too
     try:
-        with reserve_domain(first=101 - 30, last=100) as domain:
-            env = {**os.environ, 'ROS_DOMAIN_ID': str(domain),
-                   'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', 'PYTHONUNBUFFERED': '1'}
-            print(f'lab: ROS domain {domain}, backend {options.backend}'
+        with (contextlib.nullcontext(domain) if domain is not None
+              else reserve_domain(first=101 - 30, last=100)) as domain:
+            # discovery as default_to_local_discovery left it: LOCALHOST unless chosen
+            env = {**os.environ, 'ROS_DOMAIN_ID': str(domain), 'PYTHONUNBUFFERED': '1'}
+            where = f', namespace {options.namespace}' if options.namespace else ''
+            print(f'lab: ROS domain {domain}{where}, backend {options.backend}'
                   f'{" (" + options.preset + ", lockstep)" if options.lockstep else ""}, '
                   f'{options.rate_hz:g} Hz, report in {options.output}/', flush=True)
             live = _start_live(options, env=env, port=args.live_port) if args.live else None
@@ -79,12 +95,30 @@ def main(argv: list[str] | None = None) -> int:
 def _start_live(options: LabOptions, *, env: dict, port: int) -> NodeProcess:
     """Start ``pms_ident live`` in the lab's domain for the whole run (``--live``)."""
     options.output.mkdir(parents=True, exist_ok=True)
-    live = NodeProcess('pms_ident', 'live', ros_arguments(parameters={'port': port}), env=env,
-                       log_path=options.output / 'live.log')
+    live = NodeProcess('pms_ident', 'live', ros_arguments(parameters={
+        'port': port, 'namespace': options.namespace}), env=env,
+        log_path=options.output / 'live.log')
     layout = Path(get_package_share_directory('pms_ident')) / 'config' / 'pms_lab.json'
     print(f'lab: live view at ws://localhost:{port} (Foxglove: open connection, Foxglove '
           f'WebSocket; layout {layout}); its log is {options.output}/live.log', flush=True)
     return live
+
+
+def environment_domain(environ: dict) -> int | None:
+    """Return the ROS_DOMAIN_ID ``environ`` sets explicitly, or None when it is unset or empty.
+
+    Raises
+    ------
+    LabError
+        It is set to something that is not a domain id (0-101).
+    """
+    text = environ.get('ROS_DOMAIN_ID', '').strip()
+    if not text:
+        return None
+    if not text.isdigit() or int(text) > MAX_DOMAIN:
+        raise LabError(f'ROS_DOMAIN_ID={text!r} is not a domain id 0-{MAX_DOMAIN}: fix or unset '
+                       'it, or give --domain')
+    return int(text)
 
 
 def run_lab(options: LabOptions, *, env: dict, domain: int) -> Path:
@@ -95,7 +129,7 @@ def run_lab(options: LabOptions, *, env: dict, domain: int) -> Path:
         shutil.rmtree(out / 'logs')
     print('Q1-Q4 modelling', flush=True)
     results, curves = answers.modelling()
-    monitor = Monitor(domain)
+    monitor = Monitor(domain, namespace=options.namespace)
     try:
         open_loop = open_loop_stage(options, env=env, monitor=monitor)
         identification, agreement = identification_results(options, open_loop)
@@ -146,7 +180,7 @@ def run_lab(options: LabOptions, *, env: dict, domain: int) -> Path:
              'position_real_loop': ('position', real_loop, runs['position_real_loop'],
                                     POSITION_STEP)}
     comparison = closed_loop_comparison(model=model, dead_time=design.velocity_pi.dead_time,
-                                        cases=cases)
+                                        cases=cases, options=options)
     return write_handout_page(
         options, results=results, curves=curves, open_loop=open_loop,
         program=open_loop_program_run(open_loop['program']), identification=identification,
