@@ -24,6 +24,8 @@ from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 from types import TracebackType
 
+import numpy as np
+
 from pms_ident.bag.metadata import BagMetadata, TopicInfo, parse_metadata, read_metadata_file
 from pms_ident.bag.storage import BagMessage, McapStorage, Span, Sqlite3Storage, open_storage
 from pms_ident.errors import BagError, BagRecoveryWarning
@@ -178,8 +180,6 @@ class BagReader:
         Read in bulk (:meth:`McapStorage.payload_table`); None to read it message by
         message instead.
         """
-        import numpy as np
-
         parts = [getattr(storage, 'payload_table', lambda _topic: None)(topic)
                  for storage in self._storages]
         parts = [part for part in parts if part is None or part[0].size]

@@ -190,7 +190,7 @@ class McapStorage:
             return zstandard.ZstdDecompressor().decompress(records,
                                                            max_output_size=uncompressed_size)
         if compression == 'lz4':
-            import lz4.frame
+            import lz4.frame  # optional (python3-lz4): only for the rare lz4-chunked bags
             return lz4.frame.decompress(records)
         if compression:
             raise BagError(f'{self.path}: unknown chunk compression {compression!r}')

@@ -45,6 +45,7 @@ from typing import Any
 
 import numpy as np
 import scipy.optimize
+import scipy.signal
 
 from pms_ident.identification.errors import IdentificationError
 from pms_ident.identification.segmentation import check_recording
@@ -371,8 +372,6 @@ def _arx_start(t: np.ndarray, u: np.ndarray, y: np.ndarray,
 
 def _arx_simulate(u: np.ndarray, a: float, b: float, lag: int, initial: float) -> np.ndarray:
     """Return the ARX model's simulated output on u."""
-    import scipy.signal
-
     delayed = np.concatenate((np.full(lag, u[0]), u[:u.size - lag]))
     return scipy.signal.lfilter([b], [1.0, -a], delayed,
                                 zi=[a * initial])[0] if a else b * delayed
