@@ -171,11 +171,36 @@ def test_bad_start_up_parameters_stop_the_node_with_one_line(ros_node, values, w
 ERROR, WARN = DiagnosticStatus.ERROR, DiagnosticStatus.WARN
 
 
-def rclpy_node(probe, name):
-    """Return another node of the probe's context, spun by its executor (a second writer)."""
-    node = rclpy.create_node(name, context=probe.node.context)
-    probe.executor.add_node(node)
-    return node
+class SecondCommander:
+    """A second writer of voltage_command: another node of the probe's context."""
+
+    def __init__(self, probe):
+        self.probe = probe
+        self.node = rclpy.create_node('second_commander', context=probe.node.context)
+        probe.executor.add_node(self.node)
+        self.publisher = self.node.create_publisher(Float64, interface.VOLTAGE_COMMAND,
+                                                    interface.COMMAND_QOS)
+
+    def command_once(self, voltage):
+        """Publish one command once the driver has matched."""
+        self.probe.spin_until(lambda: self.publisher.get_subscription_count() > 0,
+                              message='a match')
+        self.publisher.publish(Float64(data=voltage))
+
+    def close(self):
+        """Stop commanding: the node and its writer go away."""
+        if self.node is not None:
+            self.probe.executor.remove_node(self.node)
+            self.node.destroy_node()
+            self.node = None
+
+
+@pytest.fixture
+def second_commander(ros_node):
+    """A SecondCommander, closed at teardown at the latest."""
+    commander = SecondCommander(ros_node)
+    yield commander
+    commander.close()
 
 
 def status(diagnostics):
@@ -184,57 +209,46 @@ def status(diagnostics):
     return last.level, last.message, {kv.key: kv.value for kv in last.values}
 
 
-def test_a_second_commander_holds_zero_volts_until_it_stops(make_driver, ros_node):
+def test_a_second_commander_holds_zero_volts_until_it_stops(make_driver, ros_node,
+                                                            second_commander):
     diagnostics = []
     ros_node.node.create_subscription(DiagnosticArray, '/diagnostics', diagnostics.append, 10)
     listener = Listener(ros_node, answer=lambda k: 1.0)
     make_driver(**LOCKSTEP, commander_window=0.05)
     listener.wait_for(20)
-    second = rclpy_node(ros_node, 'second_commander')
-    publisher = second.create_publisher(Float64, interface.VOLTAGE_COMMAND, interface.COMMAND_QOS)
-    second.create_subscription(JointState, interface.JOINT_STATES,
-                               lambda _msg: publisher.publish(Float64(data=2.0)),
-                               interface.SAMPLE_QOS)
+    second_commander.node.create_subscription(  # answers every sample, as a controller
+        JointState, interface.JOINT_STATES,
+        lambda _msg: second_commander.publisher.publish(Float64(data=2.0)), interface.SAMPLE_QOS)
     ros_node.spin_until(lambda: listener.samples[-1][3] == 0.0, message='0 V in the conflict')
     ros_node.spin_until(lambda: diagnostics and diagnostics[-1].status[0].level == ERROR,
                         message='an ERROR diagnostic')
     level, message, values = status(diagnostics)
     assert '/second_commander' in message and '/test_probe' in message
     assert values['commander_conflict'] == 'True'
-    ros_node.executor.remove_node(second)
-    second.destroy_node()  # one commander again: after the window its commands act
+    second_commander.close()  # one commander again: after the window its commands act
     ros_node.spin_until(lambda: listener.samples[-1][3] == 1.0, message='commands accepted')
 
 
-def test_enable_clears_a_commander_conflict(make_driver, ros_node):
+def test_enable_clears_a_commander_conflict(make_driver, ros_node, second_commander):
     listener = Listener(ros_node, answer=lambda k: 1.0)
     make_driver(**LOCKSTEP, commander_window=60.0)
     listener.wait_for(20)
-    second = rclpy_node(ros_node, 'second_commander')
-    publisher = second.create_publisher(Float64, interface.VOLTAGE_COMMAND, interface.COMMAND_QOS)
-    ros_node.spin_until(lambda: publisher.get_subscription_count() > 0, message='a match')
-    publisher.publish(Float64(data=2.0))
+    second_commander.command_once(2.0)
     ros_node.spin_until(lambda: listener.samples[-1][3] == 0.0, message='0 V in the conflict')
-    ros_node.executor.remove_node(second)
-    second.destroy_node()
+    second_commander.close()
     client = ros_node.node.create_client(SetBool, '/pms_driver/enable')
     assert ros_node.call(client, SetBool.Request(data=True)).success
     ros_node.spin_until(lambda: listener.samples[-1][3] == 1.0, message='commands accepted')
 
 
-def test_single_commander_can_be_turned_off(make_driver, ros_node):
+def test_single_commander_can_be_turned_off(make_driver, ros_node, second_commander):
     listener = Listener(ros_node, answer=lambda k: 1.0)
     driver = make_driver(**LOCKSTEP, commander_window=60.0)
     listener.wait_for(20)
-    second = rclpy_node(ros_node, 'second_commander')
-    publisher = second.create_publisher(Float64, interface.VOLTAGE_COMMAND, interface.COMMAND_QOS)
-    ros_node.spin_until(lambda: publisher.get_subscription_count() > 0, message='a match')
-    publisher.publish(Float64(data=2.0))
+    second_commander.command_once(2.0)
     ros_node.spin_until(lambda: listener.samples[-1][3] == 0.0, message='0 V in the conflict')
     assert driver.set_parameters([Parameter('single_commander', value=False)])[0].successful
     ros_node.spin_until(lambda: listener.samples[-1][3] == 1.0, message='commands accepted')
-    ros_node.executor.remove_node(second)
-    second.destroy_node()
 
 
 def test_a_refilled_joint_state_message_equals_a_new_one():
