@@ -197,7 +197,7 @@ class SecondCommander:
 
 @pytest.fixture
 def second_commander(ros_node):
-    """A SecondCommander, closed at teardown at the latest."""
+    """Yield a SecondCommander, closed at teardown at the latest."""
     commander = SecondCommander(ros_node)
     yield commander
     commander.close()
