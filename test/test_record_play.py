@@ -3,7 +3,9 @@
 On a private domain, checked through the bags they write and the topics they publish.
 """
 
+import os
 import runpy
+import signal
 import subprocess
 import sys
 import time
@@ -18,6 +20,7 @@ from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 from rosgraph_msgs.msg import Clock
@@ -210,6 +213,40 @@ def test_recorded_lockstep_run_holds_every_message_as_jazzy_writes_it(
     script = runpy.run_path(str(COMMANDER))['scripted_voltage']  # what the commander sent
     assert np.array_equal(volts, [script(k, pattern='steps', voltage=1.0)
                                   for k in range(answered)], equal_nan=True)
+
+
+#: Samples the driver publishes while the recorder is stopped: ten times the old writer
+#: history (100), half the present one (2000).
+HELD_OFF_SAMPLES = 300
+
+
+def test_a_recorder_the_machine_holds_off_loses_no_sample(launch, commander, ros_node,
+                                                          tmp_path):
+    """A recorder stopped (SIGSTOP) as a loaded laptop may: the writer's history repairs it."""
+    bag = tmp_path / 'held_off'
+    diagnostics = []
+    ros_node.node.create_subscription(DiagnosticArray, '/diagnostics', diagnostics.append, 10)
+    states, recorder, driver = run_lockstep(launch, ros_node, {'params': {'output': str(bag)}},
+                                            samples=200)
+    os.kill(recorder.pid, signal.SIGSTOP)
+    try:  # the lockstep loop does not wait for the recorder: it runs on without it
+        states.wait_for(len(states.messages) + HELD_OFF_SAMPLES)
+    finally:
+        os.kill(recorder.pid, signal.SIGCONT)
+    states.wait_for(len(states.messages) + 200)
+    stop(commander)
+    stopped_ns = time.time_ns()
+    ros_node.spin_until(
+        lambda: diagnostics and _stamp_ns(diagnostics[-1]) > stopped_ns,
+        message='driver diagnostics after the commander stopped')
+    published = int(_diagnostic_values(diagnostics[-1])['samples'])
+    assert driver.stop() == 0
+    assert recorder.stop() == 0
+    _, by_topic = read_bag(bag)
+    period_ns = round(1e9 / LOCKSTEP_RATE)
+    stamps = [_stamp_ns(deserialize_message(m.data, JointState))
+              for m in by_topic['/joint_states']]
+    assert stamps == [k * period_ns for k in range(published)]
 
 
 def _stamp_ns(msg):

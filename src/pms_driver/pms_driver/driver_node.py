@@ -87,6 +87,10 @@ BACKENDS = {'sim': SimBackend, 'serial': SerialBackend, 'comedi': ComediBackend}
 
 #: Wall time after which a missing acknowledgement of sample 0 is warned about [s].
 _ACK_WARNING = 5.0
+#: Wall time a stopping driver waits for every joint_states reader to acknowledge [s]:
+#: a reader repairs the samples it missed from the writer's history at the writer's next
+#: heartbeat (every 3 s in Fast DDS).
+_DRAIN_TIMEOUT = 3.5
 #: Wall time between the lockstep driver's reports of what it waits for [s].
 _WAIT_REPORT = 3.0
 #: Commands per sample above which /diagnostics reports a flood (WARN) [1].
@@ -617,7 +621,7 @@ class DriverNode(Node):
         self._diag_pub.publish(array)
 
     def on_exit(self) -> None:
-        """Clean shutdown: stop ticking and drive 0 V."""
+        """Clean shutdown: stop ticking, drive 0 V, let every reader catch up (bounded)."""
         self._running = False
         if hasattr(self, '_thread'):
             self._thread.join(timeout=1.0)
@@ -627,6 +631,11 @@ class DriverNode(Node):
             self._backend.close()
         except BackendError as error:
             self.get_logger().error(f'could not drive 0 V on shutdown: {error}')
+        if not self._sample_pub.wait_for_all_acked(Duration(seconds=_DRAIN_TIMEOUT)):
+            self.get_logger().warning(
+                f'stopping before every joint_states reader acknowledged every sample '
+                f'(waited {_DRAIN_TIMEOUT:g} s): a reader that stopped or hangs may miss the '
+                'last ones')
 
 
 def main(args: list[str] | None = None) -> int:

@@ -39,7 +39,7 @@ POSITION_SETPOINT = 'position_setpoint'
 #: the task part of the driver's DiagnosticStatus name (diagnostic_updater's "node: task")
 DIAGNOSTIC_TASK = 'motor'
 
-SAMPLE_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+SAMPLE_QOS = QoSProfile(depth=2000, reliability=ReliabilityPolicy.RELIABLE,
                         history=HistoryPolicy.KEEP_LAST)
 LATEST_SAMPLE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                                history=HistoryPolicy.KEEP_LAST)

@@ -59,7 +59,7 @@ __all__ = ['DEFAULT_TOPICS', 'QUEUE_DEPTH', 'RecorderNode', 'default_output', 'r
 #: What a lab experiment needs: samples, commands and segment marks (relative names).
 DEFAULT_TOPICS = ('joint_states', 'voltage_command', SEGMENTS_TOPIC)
 #: Subscription history depth [messages].
-QUEUE_DEPTH = 1000
+QUEUE_DEPTH = 5000
 #: How often the graph is polled for publishers of topics not yet recorded [s].
 DISCOVERY_PERIOD = 0.1
 #: Default longest span of an open chunk, and period of the flush timer [s]: 50 ms below

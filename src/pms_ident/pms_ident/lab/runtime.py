@@ -25,6 +25,9 @@ from pms_ident.lab.options import LabError, LabOptions
 
 __all__ = ['Progress', 'Monitor', 'Stage', 'stage', 'wait_for_exit']
 
+#: The driver's process name (package/executable).
+DRIVER = 'pms_driver/driver'
+
 
 class Progress:
     """A one-line progress bar with the time left, fed with experiment time [s]."""
@@ -227,9 +230,16 @@ class Stage:
                 raise LabError(f'{process.name} exited with code {code} during '
                                f'{self.name}: {" ".join(tail) or "see " + str(log)}')
 
+    def stop_driver(self) -> None:
+        """Stop the driver; it exits once every reader holds every sample (or after 3.5 s)."""
+        for process in self.processes:
+            if process.name == DRIVER:
+                process.stop(timeout=10.0)
+
     def stop(self) -> None:
         """Stop every process, the driver first so no new samples arrive."""
-        for process in sorted(self.processes, key=lambda p: p.name != 'pms_driver/driver'):
+        self.stop_driver()
+        for process in self.processes:
             process.stop(timeout=10.0)
 
 

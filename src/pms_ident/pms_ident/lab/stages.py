@@ -40,6 +40,7 @@ def open_loop_stage(options: LabOptions, *, env: dict, monitor: Monitor) -> dict
                      {'parameters': {'program_file': str(program)}})])
         progress = Progress('Q5-Q9 steps and sine sweep', load_program(program).duration)
         wait_for_exit(experiment, current, monitor, progress, timeout=1200.0)
+        current.stop_driver()  # its last samples reach the identifier before it is asked
         ok, summary = monitor.call_trigger(options.qualified('identifier/identify'),
                                            timeout=120.0)
         if not ok:
