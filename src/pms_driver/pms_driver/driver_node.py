@@ -29,7 +29,7 @@ answering node. Sample 0 goes out once ``voltage_command`` has a publisher and
 joint_states reader has acknowledged sample 0, so every node sees every sample. (Discovery
 is asymmetric: a reader this writer has matched may not have matched the writer yet; it
 gets the writer's history once it has, but a fast lockstep run would push early samples
-out of the 100-deep history first. An acknowledgement proves the match.) Stamps are sample
+out of the writer's history first. An acknowledgement proves the match.) Stamps are sample
 time from 0 s; nodes with ``use_sim_time`` follow /clock. Until sample 0 goes out the driver
 logs every 3 s what it waits for (with the counts it sees), and it warns (at most every
 3 s) while samples go unanswered for ``lockstep_timeout``, so a lockstep driver without its

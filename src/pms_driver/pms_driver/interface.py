@@ -2,9 +2,10 @@
 
 QoS choices
 -----------
-``SAMPLE_QOS`` (joint_states): reliable, keep last 100, volatile. Identification and the
-lockstep handshake must not lose a sample; 100 samples buffer 0.1 s at 1 kHz. Best-effort
-subscribers (plotting tools) are still compatible.
+``SAMPLE_QOS`` (joint_states): reliable, keep last 2000, volatile. Identification and the
+lockstep handshake must not lose a sample: a reader the machine holds off gets what it
+missed from the writer's history, 2 s at 1 kHz (100 samples lost everything past 0.1 s).
+Best-effort subscribers (plotting tools) are still compatible.
 ``COMMAND_QOS`` (voltage_command, setpoints): reliable, keep last 10.
 ``LATEST_SAMPLE_QOS`` (joint_states as a controller reads it): reliable, keep last 1. A
 controller must act on the newest sample only: behind in realtime, it skips old samples
