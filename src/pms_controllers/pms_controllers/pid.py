@@ -27,6 +27,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import numbers
+from collections import deque
 from typing import Optional
 
 from pms_controllers.errors import GainsError, InputError
@@ -36,6 +37,13 @@ __all__ = ['ANTIWINDUP_STRATEGIES', 'GapLimits', 'PidGains', 'PidState', 'Pid']
 #: Largest difference [V] between an output and the applied voltage reported for its
 #: interval that still means "the plant got that output" (the DAC resolution).
 _APPLIED_TOLERANCE = 1e-3
+#: Outputs [1] an applied voltage is compared with: on a loaded machine a realtime answer
+#: may land some intervals late, and the plant then gets an older output, not a limit.
+_APPLIED_HISTORY = 8
+#: Age [outputs] beyond which a match with an output that was itself conditioned on the
+#: applied voltage means the driver still limits (a held 0 V matches the 0 V the law gave
+#: when conditioned): so the output drifts at most two increments from a limit.
+_ON_TIME_AGE = 2
 
 #: Accepted values of ``PidGains.antiwindup_strategy`` (the ros2_controllers names).
 ANTIWINDUP_STRATEGIES = ('back_calculation', 'conditional_integration', 'none')
@@ -263,14 +271,19 @@ class Pid:
 
     Anti-windup from the applied voltage: ``step(..., applied=v)`` tells the controller
     what the plant received over the interval that ends now (the driver's joint_states
-    effort). When v differs from the output the law commanded for that interval (the last
-    output, or the one before it: in realtime a late answer lands one interval later) by
-    more than the DAC resolution, something outside the controller limited the plant
+    effort). When v differs from each of the last 8 outputs the law commanded by more than
+    the DAC resolution, something outside the controller limited the plant
     (the driver was disabled, its watchdog or ``max_voltage`` cut in, another node
     commanded): the integral is then conditioned on v, set so that this sample's output
     equals v, instead of advancing. So a disabled, watchdogged or limited driver never
     winds the integral up, and when it takes the commands again the output continues from
-    what the plant has been getting (bumpless). Not with ``antiwindup_strategy`` 'none',
+    what the plant has been getting (bumpless). When v is one of those outputs (an answer
+    some intervals late on a loaded machine: the plant got an older output, not a limit),
+    the integral advances as usual rather than being conditioned on a stale voltage; only
+    a match older than two outputs with an output itself conditioned on v still counts as
+    limited (a held 0 V matches the 0 V the law gave when conditioned), so while the
+    driver limits the output drifts at most two integral increments from v. Not with
+    ``antiwindup_strategy`` 'none',
     without integral action (i == 0), over a gap (see :class:`GapLimits`), or at the first
     sample after start, :meth:`reset` or :meth:`enable` (no interval the law commanded).
 
@@ -308,7 +321,8 @@ class Pid:
         self._integral = 0.0
         self._rate = 0.0
         self._last: Optional[tuple[float, float]] = None
-        self._previous_output = 0.0  # the output before the last one [V]
+        # (output [V], conditioned on the applied voltage), newest last
+        self._recent_outputs: deque[tuple[float, bool]] = deque(maxlen=_APPLIED_HISTORY)
         self._state = PidState(enabled=enabled)
 
     @property
@@ -398,7 +412,7 @@ class Pid:
         self._rate = 0.0
         self._last = None
         self._start_output = None
-        self._previous_output = 0.0
+        self._recent_outputs.clear()
         self._state = PidState(enabled=self._enabled)
 
     def step(self, setpoint: float, measurement: float, dt: float, *,
@@ -454,9 +468,7 @@ class Pid:
         # only an interval the law commanded (not the first after start, reset or enable)
         limited = (applied is not None and self._last is not None and gains.i > 0.0
                    and self._enabled and gains.antiwindup_strategy != 'none'
-                   and abs(applied - self._state.output) > _APPLIED_TOLERANCE
-                   and abs(applied - self._previous_output) > _APPLIED_TOLERANCE)
-        self._previous_output = self._state.output
+                   and self._limited_to(applied))
         h = min(dt, self._gap_limits.max_integration_dt)
         r, y = float(setpoint), float(measurement)
         error = r - y
@@ -492,7 +504,19 @@ class Pid:
             self._integral += weight * (output - unsaturated)
         self._publish(gains, dt, r, y, measurement_rate, p_term, d_term, ff_term,
                       unsaturated, integrating, gap)
+        self._recent_outputs.append((self._state.output, limited))
         return self._state.output
+
+    def _limited_to(self, applied: float) -> bool:
+        """Return whether the plant got ``applied`` [V] from a limit, not from this law.
+
+        Not if it is one of the last outputs (the newest match counts), unless that one is
+        older than ``_ON_TIME_AGE`` and was itself conditioned on the applied voltage.
+        """
+        for age, (output, conditioned) in enumerate(reversed(self._recent_outputs), start=1):
+            if abs(applied - output) <= _APPLIED_TOLERANCE:
+                return conditioned and age > _ON_TIME_AGE
+        return True
 
     def _swap_gains(self, new: PidGains) -> None:
         """Apply ``new``, moving the jump of P and feedforward into the integral if i > 0."""

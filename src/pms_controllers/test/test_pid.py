@@ -379,9 +379,25 @@ def test_a_driver_that_limits_the_plant_does_not_wind_the_integral_up(
     step = PI.i * 100.0 * DT  # one sample's integral increment [V]
     # the output stays within two increments of what the plant gets (a late answer's
     # allowance); unaware of the driver, the controller sits at (or by) its 2.5 V clamp
-    assert limit - VOLT_TOL <= pid.output <= limit + 2.0 * step
+    assert limit - VOLT_TOL <= pid.output <= limit + 2.0 * step + VOLT_TOL
     assert unaware.output > 2.4
     assert pid.state.i_term < unaware.state.i_term - 1.0
+
+
+@pytest.mark.parametrize('late', [2, 5])
+def test_late_answers_are_not_taken_for_a_limit(late):
+    """On a loaded machine the plant may get an output of some intervals before.
+
+    The integral advances as if the answers were on time: never conditioned on the stale
+    voltage (which would freeze the output while the measurement moves on).
+    """
+    pid, unaware = Pid(PI), Pid(PI)
+    outputs = [None] * late  # no applied voltage reported before the first answers
+    for k in range(400):
+        measurement = 100.0 * (1.0 - math.exp(-k / 60.0) * math.cos(k / 25.0))  # overshoots
+        applied = outputs[-late]
+        outputs.append(pid.step(100.0, measurement, DT, applied=applied))
+        assert outputs[-1] == unaware.step(100.0, measurement, DT)
 
 
 def test_when_the_driver_takes_commands_again_the_output_goes_on_from_the_applied_voltage():
