@@ -29,9 +29,10 @@ Messages are packed with one ``struct`` call each; the other records use :mod:`m
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import struct
 import zlib
-from typing import BinaryIO
+from typing import BinaryIO, Sequence
 
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
@@ -248,17 +249,17 @@ class McapFileWriter:
         if not self._chunks:
             return False
         dropped = self._chunks.pop()
-        self._truncate(dropped.index.chunk_start_offset)
+        self._truncate(dropped.start_offset)
         self._metadata_indexes = [m for m in self._metadata_indexes
-                                  if m.offset < dropped.index.chunk_start_offset]
-        for channel_id, count in dropped.counts.items():
+                                  if m.offset < dropped.start_offset]
+        for channel_id, count in dropped.counts:
             self._counts[channel_id] -= count
             if not self._counts[channel_id]:
                 del self._counts[channel_id]
         self._written_schemas -= dropped.new_schemas
         self._span = _Span()
         for chunk in self._chunks:
-            self._span.merge(chunk.index, sum(chunk.counts.values()))
+            self._span.merge(chunk.start_time, chunk.end_time, chunk.message_count)
         return True
 
     def abandon(self) -> None:
@@ -316,9 +317,9 @@ class McapFileWriter:
         for channel_id, count in counts.items():
             self._counts[channel_id] = self._counts.get(channel_id, 0) + count
         self._written_schemas |= new_schemas
-        self._span.merge(index, sum(counts.values()))
+        self._span.merge(span.start, span.end, sum(counts.values()))
 
-    def _summary_groups(self) -> list[tuple[int, list[McapRecord]]]:
+    def _summary_groups(self) -> list[tuple[int, Sequence[McapRecord | _ChunkRecord]]]:
         statistics = Statistics(
             message_count=self._span.count, schema_count=len(self._written_schemas),
             channel_count=len(self._counts), attachment_count=0,
@@ -329,7 +330,7 @@ class McapFileWriter:
             (Opcode.SCHEMA, [self._schemas[i - 1] for i in sorted(self._written_schemas)]),
             (Opcode.CHANNEL, [self._channels[i - 1] for i in sorted(self._counts)]),
             (Opcode.STATISTICS, [statistics]),
-            (Opcode.CHUNK_INDEX, [chunk.index for chunk in self._chunks]),
+            (Opcode.CHUNK_INDEX, self._chunks),
             (Opcode.METADATA_INDEX, list(self._metadata_indexes)),
         ]
 
@@ -357,7 +358,7 @@ def _record_bytes(record: McapRecord) -> bytes:
 
 
 def _group(builder: RecordBuilder, summary_start: int, opcode: int,
-           records: list[McapRecord]) -> SummaryOffset:
+           records: Sequence[McapRecord | _ChunkRecord]) -> SummaryOffset:
     start = builder.count
     for record in records:
         record.write(builder)
@@ -382,20 +383,46 @@ class _Span:
             self.end = time
         self.count += 1
 
-    def merge(self, index: ChunkIndex, count: int) -> None:
-        """Add the ``count`` messages of a written chunk."""
+    def merge(self, start: int, end: int, count: int) -> None:
+        """Add the ``count`` messages of a written chunk, logged from ``start`` to ``end``."""
         if not self.count:
-            self.start, self.end = index.message_start_time, index.message_end_time
+            self.start, self.end = start, end
         else:
-            self.start = min(self.start, index.message_start_time)
-            self.end = max(self.end, index.message_end_time)
+            self.start = min(self.start, start)
+            self.end = max(self.end, end)
         self.count += count
 
 
-@dataclasses.dataclass(frozen=True)
 class _ChunkRecord:
-    """A chunk written to the file: its index, messages per channel, schemas it added."""
+    """A chunk written to the file, kept small: a long recording keeps one per 0.2 s.
 
-    index: ChunkIndex
-    counts: dict[int, int]
-    new_schemas: set[int]
+    Its ChunkIndex record serialized (written as is into the summary), where it starts,
+    its log time span [ns], messages per channel and the schemas it added.
+    """
+
+    __slots__ = ('index_record', 'start_offset', 'start_time', 'end_time', '_counts',
+                 'new_schemas')
+
+    def __init__(self, index: ChunkIndex, counts: dict[int, int], new_schemas: set[int]):
+        self.index_record = _record_bytes(index)
+        self.start_offset = index.chunk_start_offset
+        self.start_time, self.end_time = index.message_start_time, index.message_end_time
+        self._counts = struct.pack(f'<{2 * len(counts)}Q', *itertools.chain(*counts.items()))
+        self.new_schemas = frozenset(new_schemas) if new_schemas else _NO_SCHEMAS
+
+    @property
+    def counts(self) -> list[tuple[int, int]]:
+        """(channel id, messages) of each channel in the chunk."""
+        return list(struct.iter_unpack('<QQ', self._counts))
+
+    @property
+    def message_count(self) -> int:
+        """Messages in the chunk."""
+        return sum(count for _, count in self.counts)
+
+    def write(self, builder: RecordBuilder) -> None:
+        """Write the ChunkIndex record (as a summary group writes its records)."""
+        builder.write(self.index_record)
+
+
+_NO_SCHEMAS: frozenset[int] = frozenset()
