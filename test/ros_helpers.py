@@ -2,7 +2,8 @@
 
 ``Listener`` collects (and optionally answers) joint_states samples, ``TopicRecorder``
 collects any topic, ``CommandRelay`` puts the test in a lockstep loop between a controller
-and the driver, ``set_parameters`` / ``get_parameter`` call a node's parameter services.
+and the driver, ``set_parameters`` / ``get_parameter`` call a node's parameter services
+(``ParameterSetter`` with one client kept for repeated calls).
 Everything waits by spinning the probe until a condition holds, never by sleeping.
 """
 
@@ -17,10 +18,10 @@ from std_msgs.msg import Float64
 from pms_driver import interface
 
 __all__ = ['RECORDING_QOS', 'Listener', 'TopicRecorder', 'CommandRelay', 'set_parameters',
-           'get_parameter']
+           'ParameterSetter', 'get_parameter']
 
 #: For a test that records a lockstep run: the run goes as fast as the nodes in the loop
-#: answer, and a reader queue of interface.SAMPLE_QOS's 100 samples overflows while the
+#: answer, and a reader queue of interface.SAMPLE_QOS's 2000 samples overflows while the
 #: Python test is still taking the first ones (the DDS layer receives at full rate; only the
 #: taking lags). 20000 samples hold 20 s of a 1 kHz run.
 RECORDING_QOS = QoSProfile(depth=20000, reliability=ReliabilityPolicy.RELIABLE,
@@ -142,6 +143,31 @@ def set_parameters(probe, node_name, **values):
         return probe.call(client, request).results
     finally:
         probe.node.destroy_client(client)
+
+
+class ParameterSetter:
+    """Sets parameters of ``/node_name`` through one client kept for the test.
+
+    A new client's first request may be answered into the void and sent again (see
+    ``call_service``): harmless for a setting, not for a one-shot fault injection such as
+    ``inject_sample_gap``. Make the first call a harmless one; once it is answered, the
+    client is matched and later requests are served once.
+    """
+
+    def __init__(self, probe, node_name):
+        self._probe = probe
+        self._client = probe.node.create_client(SetParameters, f'/{node_name}/set_parameters')
+
+    def __call__(self, **values):
+        """Set ``values``; return the SetParametersResult list."""
+        request = SetParameters.Request(
+            parameters=[Parameter(name, value=value).to_parameter_msg()
+                        for name, value in values.items()])
+        return self._probe.call(self._client, request).results
+
+    def close(self):
+        """Destroy the client."""
+        self._probe.node.destroy_client(self._client)
 
 
 def get_parameter(probe, node_name, name):

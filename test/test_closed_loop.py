@@ -37,8 +37,8 @@ from pms_sim.parameters import preset
 from pms_sim.simulator import MotorSimulator
 
 from emulator_process import Emulator
-from ros_helpers import (RECORDING_QOS, CommandRelay, Listener, TopicRecorder,
-                         get_parameter, set_parameters)
+from ros_helpers import (RECORDING_QOS, CommandRelay, Listener, ParameterSetter,
+                         TopicRecorder, get_parameter, set_parameters)
 
 MODEL = FirstOrderModel(k=168.28, tau=0.01017, method='dominant_pole')
 RATE = 1000.0
@@ -133,7 +133,8 @@ class LoopRun:
 
     def collect(self, samples):
         """Return the first ``samples`` joint_states samples and the ~/state rows of them."""
-        self.listener.probe.spin_until(lambda: len(self.samples()) >= samples, timeout=60.0,
+        self.listener.probe.spin_until(lambda: len(self.listener.samples) >= samples,
+                                       timeout=60.0,
                                        message=f'{samples} joint_states samples')
         data = self.samples()[:samples]
         rows = self.states.wait_for(samples)
@@ -332,15 +333,22 @@ def test_velocity_loop_rides_through_sample_gaps(design, launch, ros_node):
     run = LoopRun(launch, ros_node, 'velocity_controller', params={'setpoint': GAP_SETPOINT},
                   param_files=[gains_file(directory, 'velocity')])
     settle = 500  # samples of steady running before each gap and after the last
+    inject = ParameterSetter(ros_node, 'pms_driver')
+    inject(inject_sample_gap=0)  # answered: a gap request below is served once, not resent
+
+    def gap_since(first):  # only the new samples: the probe must keep up with the loop
+        stamps = [sample[0] for sample in run.listener.samples[first - 1:]]
+        return np.any(np.diff(stamps) > 1.5 * DT)
+
     for gap_ms in GAPS_MS:
         start = len(run.listener.samples)
         ros_node.spin_until(lambda: len(run.listener.samples) >= start + settle,
                             message='the loop to settle')
         seen = len(run.listener.samples)
-        result, = set_parameters(ros_node, 'pms_driver', inject_sample_gap=gap_ms)
+        result, = inject(inject_sample_gap=gap_ms)
         assert result.successful, result.reason
-        ros_node.spin_until(lambda: np.any(np.diff(run.samples()[seen - 1:, 0]) > 1.5 * DT),
-                            message=f'the {gap_ms} ms gap')
+        ros_node.spin_until(lambda: gap_since(seen), message=f'the {gap_ms} ms gap')
+    inject.close()
     end = len(run.listener.samples)
     ros_node.spin_until(lambda: len(run.listener.samples) >= end + settle,
                         message='the loop to settle after the last gap')
