@@ -11,7 +11,8 @@ end it stops everything (SIGINT, then SIGKILL), reads the bag and prints:
 - the loop's excursion: the speed averaged over one tachometer ripple period, its largest
   distance above the setpoint after the start-up transient [%] (goal: within the PI
   specification, < 3 %), and whether it ever reversed;
-- bag completeness: listener samples missing from the bag (goal 0).
+- bag completeness: listener samples missing from the bag once it began (goal 0), and
+  how many came before (the recorder discovers the driver after it started publishing).
 
 Run: ``.venv/bin/python benchmarks/soak.py --minutes 15`` after ``make setup``.
 """
@@ -135,12 +136,16 @@ def main():
           f'{100.0 * (settled.max() - SETPOINT) / SETPOINT:+.2f} %, reversed (below -3 x the '
           f'tachometer noise): {bool(np.any(settled < -3.0 * noise))}')
     recorded = read_joint_states(bag).stamp_ns
-    missing = np.setdiff1d(stamps, recorded)
+    # the realtime driver publishes before the recorder has discovered it (volatile QoS):
+    # what the listener saw before the bag's first sample is start-up, not a loss
+    before = np.count_nonzero(stamps < recorded[0])
+    missing = np.setdiff1d(stamps[stamps >= recorded[0]], recorded)
     where = (f' (from {(missing[0] - stamps[0]) * 1e-9:.3f} s to '
              f'{(missing[-1] - stamps[0]) * 1e-9:.3f} s after the first sample)'
              if len(missing) else '')
     print(f'bag: {len(recorded)} samples, {len(stamps)} seen by the listener, '
-          f'{len(missing)} of those missing from the bag{where}')
+          f'{before} before the bag began ({(recorded[0] - stamps[0]) * 1e-9:.3f} s: '
+          f'discovery), {len(missing)} of the rest missing from the bag (goal 0){where}')
 
 
 if __name__ == '__main__':

@@ -1,7 +1,6 @@
 """Segments from the experiment's marks and from the input alone, and refused recordings."""
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -173,7 +172,8 @@ def test_bad_recordings_are_refused(change, message):
         check_recording(**recording)
 
 
-def test_an_hour_at_1khz_identifies_in_seconds():
+def test_an_hour_at_1khz_segments_and_identifies():
+    """3.6 M samples (how fast: benchmarks/bench_identify.py, a 1-hour bag)."""
     block = _plan([REST, ('step', 1.0, {'amplitude': 1.0}), REST, _sine(20.0, 1, 3),
                    ('rest', 0.2, {}), _sine(200.0, 4, 16)])
     t_block, u_block = _record(block)
@@ -182,12 +182,10 @@ def test_an_hour_at_1khz_identifies_in_seconds():
     t = DT * np.arange(u.size)
     y = simulate_first_order(t=t, u=u, k=168.29, tau=0.01017)
     y += np.random.default_rng(0).normal(0.0, 0.5, t.size)
-    began = time.perf_counter()
     found = detect_segments(t=t, u=u)
     steps = identify_steps(t=t, u=u, y=y, segments=found)
     sweep = identify_frequency(t=t, u=u, y=y, segments=found)
     fit = validate_model(model=steps.model(), t=t, u=u, y=y).fit_percent
-    assert time.perf_counter() - began < 30.0  # about 4 s on a laptop core
     assert [segment.kind for segment in found] == [segment.kind for segment in block] * repeats
     assert len(steps.steps) == repeats and len(sweep.points) == 2 * repeats
     assert steps.log_slope.k == pytest.approx(168.29, rel=1e-3) and fit > 99.0
