@@ -25,6 +25,10 @@ SHARED = REPO.parent / 'shared'
 if 'AMENT_PREFIX_PATH' not in os.environ:
     os.environ['AMENT_PREFIX_PATH'] = str(REPO / '.venv')
 
+from pms_driver.node_tools import default_to_fast_heartbeat  # noqa: E402 (after the env)
+
+default_to_fast_heartbeat()  # the tests' own writers as every node's: 50 ms heartbeats
+
 #: Fixtures that start processes, here or in a test module (``launch``, ``commander`` and the
 #: like use ``ros_env``; test_serial_backend's ``start_emulator``): a test using any of them,
 #: directly or through another fixture, is marked ``system``.

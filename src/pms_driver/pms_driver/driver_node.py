@@ -18,7 +18,10 @@ on the domain costs the tick at most two takes per period; it is counted from th
 writers' sequence numbers (``command_rate_hz``, ``commands_superseded``) and reported as
 WARN above four commands per sample. The interpreter's thread switch interval is cut to
 0.2 ms so that the executor thread (services, parameters, diagnostics) cannot hold the
-timing thread off for the default 5 ms. The watchdog is checked at every tick. A sample
+timing thread off for the default 5 ms, and the timing thread asks for SCHED_FIFO at
+``realtime_priority`` (as ros2_control's loop does) so that no other thread on the machine
+(a flooding node's, the DDS receive threads) delays a tick; where the system does not
+permit it (no CAP_SYS_NICE, rtprio limit 0) it runs at normal priority and says so. The watchdog is checked at every tick. A sample
 the device misses (``SampleMissed``) is counted and not published, and the command stays;
 any other device error is a fault: 0 V, the command forgotten until a new one,
 reconnection left to the backend.
@@ -56,6 +59,7 @@ In lockstep only the writer that commanded first steps the simulation meanwhile.
 from __future__ import annotations
 
 import math
+import os
 import sys
 import threading
 import time
@@ -81,7 +85,7 @@ from pms_driver.sim_backend import SimBackend
 from pms_sim.errors import ParameterError
 from pms_sim.parameters import DESCRIPTIONS, PRESETS, preset
 
-__all__ = ['DriverNode', 'main']
+__all__ = ['DriverNode', 'raise_priority', 'main']
 
 BACKENDS = {'sim': SimBackend, 'serial': SerialBackend, 'comedi': ComediBackend}
 
@@ -119,6 +123,9 @@ DRIVER_PARAMS = (
           'voltage_command within commander_window'),
     Param('commander_window', 0.5, 'a writer that commanded within this time still counts '
           'as commanding [s]', limits=(0.01, 60.0)),
+    Param('realtime_priority', 50, 'realtime: SCHED_FIFO priority of the timing thread where '
+          'the system permits it, else normal scheduling; 0 = always normal [1]',
+          limits=(0, 99), read_only=True),
     Param('inject_sample_gap', 0, 'fault injection: setting it to N at run time leaves the '
           'next N samples unpublished (the motor runs on with the held command and the '
           'watchdog), a gap of N periods in joint_states [samples]', limits=(0, 100_000)),
@@ -249,6 +256,7 @@ class DriverNode(Node):
         self.create_service(Trigger, '~/reset', self._on_reset)
         self._published = 0
         self._overruns = 0
+        self._scheduling = 'no timing thread (lockstep)' if self._lockstep else 'starting'
         self._lockstep_timeouts = 0
         self._faults = 0
         self._last_fault = ''
@@ -481,6 +489,8 @@ class DriverNode(Node):
 
     # ---- realtime engine ---------------------------------------------------------------
     def _realtime_loop(self) -> None:
+        self._scheduling = raise_priority(self._params['realtime_priority'])
+        self.get_logger().info(f'timing thread: {self._scheduling}')
         deadline = time.monotonic_ns()
         self._publish_realtime(self._sample)
         while self._running:
@@ -601,7 +611,8 @@ class DriverNode(Node):
             'backend': self._params['backend'], 'time_mode': self._params['time_mode'],
             'backend_state': state, 'rate_hz_set': self._params['rate_hz'],
             'rate_hz_achieved': round(rate, 1), 'samples': self._published,
-            'overruns': self._overruns, 'watchdog_trips': gate.watchdog_trips,
+            'overruns': self._overruns, 'scheduling': self._scheduling,
+            'watchdog_trips': gate.watchdog_trips,
             'saturated_commands': gate.saturated, 'rejected_commands': gate.rejected,
             'commands': gate.commands, 'command_rate_hz': round(command_rate, 1),
             'commands_superseded': gate.superseded + self._commanders.skipped,
@@ -636,6 +647,18 @@ class DriverNode(Node):
                 f'stopping before every joint_states reader acknowledged every sample '
                 f'(waited {_DRAIN_TIMEOUT:g} s): a reader that stopped or hangs may miss the '
                 'last ones')
+
+
+def raise_priority(priority: int) -> str:
+    """Put the calling thread on SCHED_FIFO at ``priority`` [1] if permitted; say how it runs."""
+    if priority == 0:
+        return 'normal scheduling (realtime_priority 0)'
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except OSError as error:
+        return (f'normal scheduling: SCHED_FIFO {priority} not permitted ({error.strerror}; '
+                'give the user an rtprio limit, e.g. in /etc/security/limits.conf)')
+    return f'SCHED_FIFO priority {priority}'
 
 
 def main(args: list[str] | None = None) -> int:

@@ -23,6 +23,7 @@ import signal
 import sys
 import threading
 import time
+from pathlib import Path
 from typing import Any, Callable, Sequence
 
 import rclpy
@@ -37,7 +38,8 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
 __all__ = ['Param', 'ParameterBinding', 'StartupError', 'UsageError', 'MessageInfoCallback',
-           'call_service', 'default_to_local_discovery', 'parameter_files',
+           'call_service', 'default_to_local_discovery', 'FAST_HEARTBEAT_PROFILE',
+           'default_to_fast_heartbeat', 'parameter_files',
            'check_parameter_file', 'run_node']
 
 #: Exit code of a node whose command line or parameter file is unusable (as argparse's).
@@ -100,6 +102,39 @@ def default_to_local_discovery(environ: dict = os.environ) -> str:
         return (f'discovery: this machine only ({key} was unset, now LOCALHOST; set it to '
                 'SUBNET to reach other machines)')
     return f'discovery: {key}={environ[key]}, ROS_DOMAIN_ID={environ.get("ROS_DOMAIN_ID", "0")}'
+
+
+#: Fast DDS profile shipped with this package: reliable writers' heartbeat every 50 ms.
+FAST_HEARTBEAT_PROFILE = Path(__file__).with_name('fastdds_heartbeat.xml')
+#: What tells Fast DDS of a profile file: the variables, and the files it reads from the
+#: working directory when neither is set.
+_PROFILE_VARIABLES = ('FASTDDS_DEFAULT_PROFILES_FILE', 'FASTRTPS_DEFAULT_PROFILES_FILE')
+_PROFILE_FILES = ('DEFAULT_FASTDDS_PROFILES.xml', 'DEFAULT_FASTRTPS_PROFILES.xml')
+
+
+def default_to_fast_heartbeat(environ: dict = os.environ) -> str | None:
+    """Let reliable writers repair a lost message within 50 ms, not Fast DDS's 3 s.
+
+    A reliable writer resends what a reader missed, and learns that a reader has a sample,
+    only after it sends a heartbeat: every 3 s by default. A lockstep loop then stalls
+    for up to 3 s on a command lost on a loaded machine, a lockstep driver waits 3 s for
+    sample 0's acknowledgement, and a stopping driver waits for its readers as long. So,
+    before ``rclpy.init``, when the RMW is Fast DDS and no profile file of the user's is
+    set (or in the working directory), :data:`FAST_HEARTBEAT_PROFILE` becomes the default.
+
+    Returns
+    -------
+    str or None
+        One line for the start-up log when the profile was chosen.
+    """
+    if environ.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp') != 'rmw_fastrtps_cpp':
+        return None
+    if any(environ.get(key) for key in _PROFILE_VARIABLES) or any(
+            Path(name).exists() for name in _PROFILE_FILES):
+        return None
+    environ[_PROFILE_VARIABLES[0]] = str(FAST_HEARTBEAT_PROFILE)
+    return (f'reliable writers: heartbeat every 50 ms ({_PROFILE_VARIABLES[0]}='
+            f'{FAST_HEARTBEAT_PROFILE}; set your own to override)')
 
 
 def parameter_files(args: Sequence[str]) -> list[str]:
@@ -330,6 +365,7 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None, *,
     """
     argv = list(sys.argv if args is None else args)
     discovery = default_to_local_discovery()
+    heartbeat = default_to_fast_heartbeat()
     node = None
     code = 0
     try:
@@ -343,6 +379,8 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None, *,
             signal.signal(signum, lambda *_: stop.set())
         node = factory()
         node.get_logger().info(discovery)
+        if heartbeat is not None:
+            node.get_logger().info(heartbeat)
         name = node.get_fully_qualified_name()
         for path, data in files.items():
             if not any(_key_matches(key, name) for key in data):

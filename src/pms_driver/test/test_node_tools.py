@@ -1,8 +1,11 @@
-"""Node plumbing without a node: parameter-file checks, node-key matching, discovery default."""
+"""Node plumbing without a node: parameter-file checks, node-key matching, DDS defaults."""
+
+import xml.etree.ElementTree as ElementTree
 
 import pytest
 
-from pms_driver.node_tools import (UsageError, _key_matches, check_parameter_file,
+from pms_driver.node_tools import (FAST_HEARTBEAT_PROFILE, UsageError, _key_matches,
+                                   check_parameter_file, default_to_fast_heartbeat,
                                    default_to_local_discovery, parameter_files)
 
 
@@ -58,3 +61,28 @@ def test_discovery_defaults_to_this_machine_and_respects_a_choice():
     assert default_to_local_discovery(environ) == (
         'discovery: ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET, ROS_DOMAIN_ID=7')
     assert environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'SUBNET'
+
+
+def test_the_heartbeat_profile_is_the_default_only_where_nobody_chose_one(tmp_path,
+                                                                          monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    environ = {}
+    assert '50 ms' in default_to_fast_heartbeat(environ)
+    assert environ == {'FASTDDS_DEFAULT_PROFILES_FILE': str(FAST_HEARTBEAT_PROFILE)}
+    for chosen in ({'FASTRTPS_DEFAULT_PROFILES_FILE': '/etc/mine.xml'},
+                   {'FASTDDS_DEFAULT_PROFILES_FILE': '/etc/mine.xml'},
+                   {'RMW_IMPLEMENTATION': 'rmw_cyclonedds_cpp'}):
+        environ = dict(chosen)
+        assert default_to_fast_heartbeat(environ) is None and environ == chosen
+    (tmp_path / 'DEFAULT_FASTRTPS_PROFILES.xml').write_text('<profiles/>')
+    assert default_to_fast_heartbeat({}) is None  # Fast DDS reads that one by itself
+
+
+def test_the_heartbeat_profile_is_installed_and_says_50_ms():
+    namespace = {'p': 'http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles'}
+    writer = ElementTree.parse(FAST_HEARTBEAT_PROFILE).getroot().find('p:data_writer',
+                                                                     namespace)
+    assert writer.get('is_default_profile') == 'true'
+    period = writer.find('p:times/p:heartbeatPeriod', namespace)
+    assert (period.findtext('p:sec', namespaces=namespace),
+            period.findtext('p:nanosec', namespaces=namespace)) == ('0', '50000000')

@@ -16,7 +16,7 @@ from pathlib import Path
 from ament_index_python.packages import get_package_share_directory
 from pms_controllers.design import design_controllers
 from pms_controllers.design_output import design_numbers, write_design
-from pms_driver.node_tools import default_to_local_discovery
+from pms_driver.node_tools import default_to_fast_heartbeat, default_to_local_discovery
 from pms_driver.processes import NodeProcess, reserve_domain, ros_arguments
 from pms_ident import lab
 from pms_ident.lab import answers
@@ -67,10 +67,13 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(str(error))
     started = time.monotonic()
     print(f'lab: {default_to_local_discovery()}', flush=True)  # the lab's own monitor node too
+    heartbeat = default_to_fast_heartbeat()
+    if heartbeat is not None:
+        print(f'lab: {heartbeat}', flush=True)
     try:
         with (contextlib.nullcontext(domain) if domain is not None
               else reserve_domain(first=101 - 30, last=100)) as domain:
-            # discovery as default_to_local_discovery left it: LOCALHOST unless chosen
+            # discovery and heartbeat as the defaults above left them
             env = {**os.environ, 'ROS_DOMAIN_ID': str(domain), 'PYTHONUNBUFFERED': '1'}
             where = f', namespace {options.namespace}' if options.namespace else ''
             print(f'lab: ROS domain {domain}{where}, backend {options.backend}'
