@@ -26,7 +26,9 @@ pacer process publishes ``ping`` (its system time in ``data``) at 1 kHz on absol
 deadlines, the echo process answers on ``pong``, and the probe takes pong's arrival minus
 that time.
 
-Run: ``.venv/bin/python benchmarks/bench_driver.py`` after ``make setup``.
+Run: ``.venv/bin/python benchmarks/bench_driver.py`` after ``make setup``; ``--only
+flood`` for the flood lines alone, ``--realtime-priority 0`` to run the realtime driver at
+normal priority (its default asks for SCHED_FIFO 50).
 """
 
 import argparse
@@ -171,6 +173,10 @@ def ping_pong(domain, executor_kind, count):
         _stop(echo)
 
 
+#: Parameters of every realtime driver the benchmark starts (``--realtime-priority``).
+REALTIME_OVERRIDES = {}
+
+
 def _driver(domain, params):
     from pms_driver.processes import executable_path, ros_arguments
     return subprocess.Popen([str(executable_path('pms_driver', 'driver')),
@@ -254,7 +260,7 @@ def realtime_jitter(domain, rate_hz, seconds, *, flood=0.0, load='flood'):
     from sensor_msgs.msg import JointState
     from pms_driver import interface
     driver = _driver(domain, {'time_mode': 'realtime', 'rate_hz': float(rate_hz),
-                              'single_commander': False})
+                              'single_commander': False, **REALTIME_OVERRIDES})
     flooder = None
     if flood:
         flooder = subprocess.Popen([sys.executable, '-c', FLOOD, str(flood), str(seconds + 3),
@@ -388,11 +394,18 @@ def main():
                         help='length of each latency run [s]')
     parser.add_argument('--lockstep-seconds', type=int, default=6,
                         help='diagnostics (1 per second) taken per closed-loop lockstep run')
-    parser.add_argument('--only', choices=('latency', 'lockstep'),
+    parser.add_argument('--only', choices=('latency', 'lockstep', 'flood'),
                         help='run only this part (lockstep: the floor and the lockstep lines)')
+    parser.add_argument('--realtime-priority', type=int,
+                        help="the realtime driver's realtime_priority (default: its default)")
     args = parser.parse_args()
+    if args.realtime_priority is not None:
+        REALTIME_OVERRIDES['realtime_priority'] = args.realtime_priority
     if args.only == 'latency':
         latency_report(args)
+        return
+    if args.only == 'flood':
+        flood_report(args)
         return
     floors = {kind: statistics.median(ping_pong(args.domain, kind, 5000)
                                       for _ in range(args.runs))
@@ -416,6 +429,12 @@ def main():
         print(f'realtime {rate} Hz: |interval - period| p50 {p50:.0f} us, p99 {p99:.0f} us, '
               f'max {worst:.0f} us (median of {args.runs} runs); overruns per run: '
               f'{", ".join(r[3] for r in runs)}')
+    flood_report(args)
+    latency_report(args)
+
+
+def flood_report(args):
+    """Print the realtime 1 kHz jitter and overruns quiet, beside a CPU hog and flooded."""
     quiet = [realtime_jitter(args.domain, 1000, 5.0) for _ in range(args.runs)]
     hogged = [realtime_jitter(args.domain, 1000, 5.0, flood=50_000.0, load='hog')
               for _ in range(args.runs)]
@@ -434,7 +453,6 @@ def main():
     print(f'overruns with / without flood (medians): {overruns(flooded) / overruns(quiet):.2f}'
           f' (goal <= 2); with flood / beside the same CPU hog: '
           f'{overruns(flooded) / overruns(hogged):.2f}')
-    latency_report(args)
 
 
 def lockstep_report(args, floor):
