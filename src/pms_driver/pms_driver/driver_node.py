@@ -21,10 +21,10 @@ WARN above four commands per sample. The interpreter's thread switch interval is
 timing thread off for the default 5 ms, and the timing thread asks for SCHED_FIFO at
 ``realtime_priority`` (as ros2_control's loop does) so that no other thread on the machine
 (a flooding node's, the DDS receive threads) delays a tick; where the system does not
-permit it (no CAP_SYS_NICE, rtprio limit 0) it runs at normal priority and says so. The watchdog is checked at every tick. A sample
-the device misses (``SampleMissed``) is counted and not published, and the command stays;
-any other device error is a fault: 0 V, the command forgotten until a new one,
-reconnection left to the backend.
+permit it (no CAP_SYS_NICE, rtprio limit 0) it runs at normal priority and says so. The
+watchdog is checked at every tick. A sample the device misses (``SampleMissed``) is
+counted and not published, and the command stays; any other device error is a fault:
+0 V, the command forgotten until a new one, reconnection left to the backend.
 ``lockstep`` (sim only): publish sample k and /clock, wait for the command answering it
 (or ``lockstep_timeout`` of wall time), integrate one period, repeat; runs as fast as the
 answering node. Sample 0 goes out once ``voltage_command`` has a publisher and

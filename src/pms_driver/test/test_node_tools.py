@@ -80,8 +80,8 @@ def test_the_heartbeat_profile_is_the_default_only_where_nobody_chose_one(tmp_pa
 
 def test_the_heartbeat_profile_is_installed_and_says_50_ms():
     namespace = {'p': 'http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles'}
-    writer = ElementTree.parse(FAST_HEARTBEAT_PROFILE).getroot().find('p:data_writer',
-                                                                     namespace)
+    root = ElementTree.parse(FAST_HEARTBEAT_PROFILE).getroot()
+    writer = root.find('p:data_writer', namespace)
     assert writer.get('is_default_profile') == 'true'
     period = writer.find('p:times/p:heartbeatPeriod', namespace)
     assert (period.findtext('p:sec', namespaces=namespace),
