@@ -27,6 +27,8 @@ __all__ = ['Progress', 'Monitor', 'Stage', 'stage', 'wait_for_exit']
 
 #: The driver's process name (package/executable).
 DRIVER = 'pms_driver/driver'
+#: Spins in a row that handle no message before the monitor's queue counts as empty [1].
+_IDLE_SPINS = 5
 
 
 class Progress:
@@ -73,6 +75,7 @@ class Monitor:
                                       context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
+        self._handled = 0  # callbacks run, to tell when the queue is empty
         self.restart()
         self.node.create_subscription(JointState, interface.JOINT_STATES, self._on_sample,
                                       interface.SAMPLE_QOS)
@@ -80,6 +83,7 @@ class Monitor:
                                       10)
 
     def _on_sample(self, msg) -> None:
+        self._handled += 1
         stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
         if self.first_stamp is None:
             self.first_stamp = stamp
@@ -89,13 +93,24 @@ class Monitor:
         self.samples += 1
 
     def _on_diagnostics(self, msg) -> None:
+        self._handled += 1
         for status in msg.status:
             if status.name == self._driver_status:
                 values = {item.key: item.value for item in status.values}
                 self.driver_commands = int(values.get('commands', 0))
 
     def restart(self) -> None:
-        """Forget the previous stage's samples and driver counts."""
+        """Forget the previous stage's samples (those still queued too) and driver counts.
+
+        A stopping driver lets every reader catch up, so this reader may hold up to the
+        writer's history (2 s) of the last stage's samples: taken as the new stage's, they
+        would end it at once.
+        """
+        idle = 0
+        while idle < _IDLE_SPINS:  # a spin may also handle an internal event: a few idle
+            handled = self._handled
+            self.executor.spin_once(timeout_sec=0.01)
+            idle = idle + 1 if self._handled == handled else 0
         self.first_stamp, self.first_active_stamp = None, None
         self.last_stamp, self.samples = 0.0, 0
         self.driver_commands = 0
