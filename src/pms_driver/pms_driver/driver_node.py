@@ -93,7 +93,7 @@ BACKENDS = {'sim': SimBackend, 'serial': SerialBackend, 'comedi': ComediBackend}
 _ACK_WARNING = 5.0
 #: Wall time a stopping driver waits for every joint_states reader to acknowledge [s]:
 #: a reader repairs the samples it missed from the writer's history at the writer's next
-#: heartbeat (every 3 s in Fast DDS).
+#: heartbeat (every 50 ms with node_tools' profile, 3 s in a Fast DDS default profile).
 _DRAIN_TIMEOUT = 3.5
 #: Wall time between the lockstep driver's reports of what it waits for [s].
 _WAIT_REPORT = 3.0
