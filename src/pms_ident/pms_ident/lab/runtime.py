@@ -99,14 +99,16 @@ class Monitor:
                 values = {item.key: item.value for item in status.values}
                 self.driver_commands = int(values.get('commands', 0))
 
-    def restart(self) -> None:
-        """Forget the previous stage's samples (those still queued too) and driver counts.
+    def restart(self, *, forget_queued: bool = True) -> None:
+        """Forget the previous stage's samples and driver counts.
 
-        A stopping driver lets every reader catch up, so this reader may hold up to the
-        writer's history (2 s) of the last stage's samples: taken as the new stage's, they
-        would end it at once.
+        Between stages (``forget_queued``, no driver running) also the samples still
+        queued: a stopping driver lets every reader catch up, so this reader may hold up to
+        the writer's history (2 s) of the last stage's samples, and taken as the new
+        stage's they would end it at once. Not while a driver runs: its samples keep
+        coming.
         """
-        idle = 0
+        idle = 0 if forget_queued else _IDLE_SPINS
         while idle < _IDLE_SPINS:  # a spin may also handle an internal event: a few idle
             handled = self._handled
             self.executor.spin_once(timeout_sec=0.01)
@@ -232,7 +234,7 @@ class Stage:
             monitor.wait_for_reader(options.qualified('joint_states'), executable)
             if executable.endswith('_controller'):
                 monitor.wait_for_driver_commands()
-        monitor.restart()  # the experiment begins now, not when the driver did
+        monitor.restart(forget_queued=False)  # the experiment begins now, not with the driver
         return started
 
     def check_alive(self) -> None:
