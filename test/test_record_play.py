@@ -156,14 +156,7 @@ def test_recorded_lockstep_run_holds_every_message_as_jazzy_writes_it(
     ros_node.node.create_subscription(DiagnosticArray, '/diagnostics', diagnostics.append, 10)
     states, recorder, driver = run_lockstep(
         launch, ros_node, {'param_files': [param_file]}, samples=1000)
-    stop(commander)
-    stopped_ns = time.time_ns()
-    # Without commands the lockstep driver stands still (lockstep_timeout 60 s); the first
-    # diagnostics it publishes afterwards tell how many samples it published in all.
-    ros_node.spin_until(
-        lambda: diagnostics and _stamp_ns(diagnostics[-1]) > stopped_ns,
-        message='driver diagnostics after the commander stopped')
-    published = int(_diagnostic_values(diagnostics[-1])['samples'])
+    published = published_once_commander_stops(ros_node, commander, diagnostics)
     states.wait_for(published)
     assert driver.stop() == 0
     assert recorder.stop() == 0
@@ -217,7 +210,7 @@ def test_recorded_lockstep_run_holds_every_message_as_jazzy_writes_it(
 
 #: Samples the driver publishes while the recorder is stopped: ten times the old writer
 #: history (100), half the present one (2000).
-HELD_OFF_SAMPLES = 300
+HELD_OFF_SAMPLES = 1000
 
 
 def test_a_recorder_the_machine_holds_off_loses_no_sample(launch, commander, ros_node,
@@ -234,12 +227,7 @@ def test_a_recorder_the_machine_holds_off_loses_no_sample(launch, commander, ros
     finally:
         os.kill(recorder.pid, signal.SIGCONT)
     states.wait_for(len(states.messages) + 200)
-    stop(commander)
-    stopped_ns = time.time_ns()
-    ros_node.spin_until(
-        lambda: diagnostics and _stamp_ns(diagnostics[-1]) > stopped_ns,
-        message='driver diagnostics after the commander stopped')
-    published = int(_diagnostic_values(diagnostics[-1])['samples'])
+    published = published_once_commander_stops(ros_node, commander, diagnostics)
     assert driver.stop() == 0
     assert recorder.stop() == 0
     _, by_topic = read_bag(bag)
@@ -247,6 +235,19 @@ def test_a_recorder_the_machine_holds_off_loses_no_sample(launch, commander, ros
     stamps = [_stamp_ns(deserialize_message(m.data, JointState))
               for m in by_topic['/joint_states']]
     assert stamps == [k * period_ns for k in range(published)]
+
+
+def published_once_commander_stops(probe, commander, diagnostics):
+    """Stop the commander; return how many samples the lockstep driver published in all.
+
+    Without commands the lockstep driver stands still (lockstep_timeout 60 s): the first
+    diagnostics it publishes afterwards (into ``diagnostics``) give the count.
+    """
+    stop(commander)
+    stopped_ns = time.time_ns()
+    probe.spin_until(lambda: diagnostics and _stamp_ns(diagnostics[-1]) > stopped_ns,
+                     message='driver diagnostics after the commander stopped')
+    return int(_diagnostic_values(diagnostics[-1])['samples'])
 
 
 def _stamp_ns(msg):
