@@ -134,15 +134,12 @@ class CommandRelay:
 
 
 def set_parameters(probe, node_name, **values):
-    """Set parameters of ``/node_name``; return the SetParametersResult list."""
-    client = probe.node.create_client(SetParameters, f'/{node_name}/set_parameters')
-    request = SetParameters.Request(
-        parameters=[Parameter(name, value=value).to_parameter_msg()
-                    for name, value in values.items()])
+    """Set parameters of ``/node_name`` with a client for this call; return the results."""
+    setter = ParameterSetter(probe, node_name)
     try:
-        return probe.call(client, request).results
+        return setter(**values)
     finally:
-        probe.node.destroy_client(client)
+        setter.close()
 
 
 class ParameterSetter:
