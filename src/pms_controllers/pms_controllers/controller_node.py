@@ -87,6 +87,10 @@ Every field of :class:`~pms_controllers.pid.PidGains` under its own name (``p``,
 the descriptors. A change is validated as a whole candidate ``PidGains`` in the on-set
 callback (refused with the reason, e.g. u_clamp_min >= u_clamp_max) and swapped in at the
 top of the next sample; the core keeps the output continuous (bumpless) when i > 0.
+``realtime_priority`` (read-only): run as an executable, every thread of the process asks
+for SCHED_FIFO at this priority, below the driver's timing thread, so that a loaded
+machine does not hold the answer to a sample back (:mod:`pms_driver.scheduling`); where
+the system does not permit it the node runs at normal priority and says so.
 Parameter files written by ``ros2 run pms_controllers design`` (``/**:`` keys) load with
 ``--params-file``.
 
@@ -135,6 +139,7 @@ from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension, MultiA
 from pms_controllers.pid import ANTIWINDUP_STRATEGIES, GapLimits, Pid, PidGains, PidState
 from pms_driver import interface
 from pms_driver.node_tools import Param, ParameterBinding
+from pms_driver.scheduling import raise_priority
 
 __all__ = ['GAIN_PARAMETERS', 'STATE_FIELDS', 'SETPOINT_SYNC_PERIOD', 'Loop', 'ControllerNode',
            'controller_params', 'gains_from']
@@ -219,6 +224,10 @@ def controller_params(loop: Loop) -> tuple[Param, ...]:
               'sample periods of error per sample [sample periods]', limits=(1.0, 1000.0)),
         Param('max_gap_periods', 10.0, 'a sample interval longer than this is a gap: integral '
               'frozen, derivative restarted, counted [sample periods]', limits=(1.0, 1e6)),
+        Param('realtime_priority', 40, "SCHED_FIFO priority of every thread of the node's "
+              'process (run as an executable) where the system permits it, else normal '
+              "scheduling; below the driver's, 0 = always normal [1]", limits=(0, 99),
+              read_only=True),
     )
 
 
@@ -322,6 +331,11 @@ class ControllerNode(Node):
     def refused_samples(self) -> int:
         """Samples refused so far (duplicate, out of order, no finite reading) [1]."""
         return self._refused
+
+    def on_run(self) -> None:
+        """Ask for realtime priority for the whole process (called by ``run_node``)."""
+        scheduling = raise_priority(self._params['realtime_priority'], whole_process=True)
+        self.get_logger().info(f'scheduling: {scheduling}')
 
     # ---- parameters --------------------------------------------------------------------
     @staticmethod

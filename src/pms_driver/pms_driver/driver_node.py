@@ -20,7 +20,8 @@ WARN above four commands per sample. The interpreter's thread switch interval is
 0.2 ms so that the executor thread (services, parameters, diagnostics) cannot hold the
 timing thread off for the default 5 ms, and the timing thread asks for SCHED_FIFO at
 ``realtime_priority`` (as ros2_control's loop does) so that no other thread on the machine
-(a flooding node's, the DDS receive threads) delays a tick; where the system does not
+(a flooding node's, the DDS receive threads) delays a tick, and the process's other threads
+(the DDS receive threads a command comes in on) one below it; where the system does not
 permit it (no CAP_SYS_NICE, rtprio limit 0) it runs at normal priority and says so. The
 watchdog is checked at every tick. A sample the device misses (``SampleMissed``) is
 counted and not published, and the command stays; any other device error is a fault:
@@ -59,7 +60,6 @@ In lockstep only the writer that commanded first steps the simulation meanwhile.
 from __future__ import annotations
 
 import math
-import os
 import sys
 import threading
 import time
@@ -80,12 +80,13 @@ from pms_driver.errors import BackendError, DriverError, SampleMissed
 from pms_driver.node_tools import (MessageInfoCallback, Param, ParameterBinding, StartupError,
                                    run_node)
 from pms_driver.safety import CommandGate, CommanderMonitor, SafetyLimits
+from pms_driver.scheduling import raise_priority
 from pms_driver.serial_backend import SerialBackend
 from pms_driver.sim_backend import SimBackend
 from pms_sim.errors import ParameterError
 from pms_sim.parameters import DESCRIPTIONS, PRESETS, preset
 
-__all__ = ['DriverNode', 'raise_priority', 'main']
+__all__ = ['DriverNode', 'main']
 
 BACKENDS = {'sim': SimBackend, 'serial': SerialBackend, 'comedi': ComediBackend}
 
@@ -124,8 +125,8 @@ DRIVER_PARAMS = (
     Param('commander_window', 0.5, 'a writer that commanded within this time still counts '
           'as commanding [s]', limits=(0.01, 60.0)),
     Param('realtime_priority', 50, 'realtime: SCHED_FIFO priority of the timing thread where '
-          'the system permits it, else normal scheduling; 0 = always normal [1]',
-          limits=(0, 99), read_only=True),
+          "the system permits it (the process's other threads: one below), else normal "
+          'scheduling; 0 = always normal [1]', limits=(0, 99), read_only=True),
     Param('inject_sample_gap', 0, 'fault injection: setting it to N at run time leaves the '
           'next N samples unpublished (the motor runs on with the held command and the '
           'watchdog), a gap of N periods in joint_states [samples]', limits=(0, 100_000)),
@@ -631,6 +632,17 @@ class DriverNode(Node):
         array.header.stamp = self.get_clock().now().to_msg()
         self._diag_pub.publish(array)
 
+    def on_run(self) -> None:
+        """Realtime: the process's other threads one priority below the timing thread.
+
+        Called by ``run_node``. The DDS receive threads are on the command's path: at normal
+        priority a loaded machine holds a command back for milliseconds.
+        """
+        priority = self._params['realtime_priority']
+        if not self._lockstep and priority > 0:
+            scheduling = raise_priority(max(priority - 1, 1), whole_process=True)
+            self.get_logger().info(f'other threads: {scheduling}')
+
     def on_exit(self) -> None:
         """Clean shutdown: stop ticking, drive 0 V, let every reader catch up (bounded)."""
         self._running = False
@@ -647,18 +659,6 @@ class DriverNode(Node):
                 f'stopping before every joint_states reader acknowledged every sample '
                 f'(waited {_DRAIN_TIMEOUT:g} s): a reader that stopped or hangs may miss the '
                 'last ones')
-
-
-def raise_priority(priority: int) -> str:
-    """Put the calling thread on SCHED_FIFO at ``priority`` [1] if permitted; say how it runs."""
-    if priority == 0:
-        return 'normal scheduling (realtime_priority 0)'
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-    except OSError as error:
-        return (f'normal scheduling: SCHED_FIFO {priority} not permitted ({error.strerror}; '
-                'give the user an rtprio limit, e.g. in /etc/security/limits.conf)')
-    return f'SCHED_FIFO priority {priority}'
 
 
 def main(args: list[str] | None = None) -> int:

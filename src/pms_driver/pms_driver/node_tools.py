@@ -338,7 +338,10 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None, *,
     ----------
     factory : callable
         Builds the node (after ``rclpy.init``). A node that ends by itself sets its
-        ``exit_code`` attribute (None while running); ``on_exit()`` is called if it has one.
+        ``exit_code`` attribute (None while running). ``on_run()``, if the node has one, is
+        called once before the spin starts (what a node does only as its own process, not
+        when a test builds it in-process: the controllers take realtime priority there);
+        ``on_exit()`` is called on the way out if it has one.
     args : list of str, optional
         Command-line arguments (``--ros-args ...``); default ``sys.argv``.
     events_executor : bool
@@ -392,6 +395,9 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None, *,
         else:
             executor = rclpy.executors.SingleThreadedExecutor()
         executor.add_node(node)
+        on_run = getattr(node, 'on_run', None)
+        if on_run is not None:
+            on_run()
         while not stop.is_set() and rclpy.ok() and getattr(node, 'exit_code', None) is None:
             executor.spin_once(timeout_sec=0.1)
         code = getattr(node, 'exit_code', None) or 0

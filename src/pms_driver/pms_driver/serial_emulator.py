@@ -6,7 +6,9 @@ handling tested, without hardware. Like a real rig the plant runs on its own rea
 clock: the simulator advances by the elapsed wall-clock time (in steps of
 ``--sample-time``), whether or not the host asks for samples; a REQUEST latches the state
 at the instant it is read and a COMMAND changes the DAC at that instant.
-The preset's ``computation_delay`` is left out: the host's delay is real here.
+The preset's ``computation_delay`` is left out: the host's delay is real here. Hardware
+answers on time, so the emulator asks for SCHED_FIFO ``--realtime-priority`` (default 60,
+above the driver's timing thread) where the system permits it, and prints how it runs.
 
 Faults are injected on the command line (``--inject``, ``--*-rate``) or at runtime through
 a line-based UNIX socket (``--control``, printed at start), e.g.
@@ -44,6 +46,7 @@ import tty
 from pathlib import Path
 from typing import TextIO
 
+from pms_driver.scheduling import raise_priority
 from pms_driver.serial_protocol import (HEADER_SIZE, PROTOCOL_VERSION, BridgeSample, Command,
                                         Counters, Decoder, GetCounters, Hello, HelloAck,
                                         Message, Request, Status, Zero, encode)
@@ -372,10 +375,10 @@ class PtyEmulator:
         listener.listen()
         listener.setblocking(False)
         self._listener = listener
-        self._say(f'listening on {self.device}')
+        self.say(f'listening on {self.device}')
         if self._link is not None:
-            self._say(f'link {self._link} -> {self.device}')
-        self._say(f'control socket {self._control_path}')
+            self.say(f'link {self._link} -> {self.device}')
+        self.say(f'control socket {self._control_path}')
 
     def stop_on_signals(self) -> None:
         """Make SIGINT and SIGTERM end :meth:`run` cleanly."""
@@ -415,7 +418,7 @@ class PtyEmulator:
             if self._reconnect_at is not None and now >= self._reconnect_at:
                 self._reconnect_at = None
                 self._open_pty()
-                self._say(f'listening on {self.device}')
+                self.say(f'listening on {self.device}')
 
     def close(self) -> None:
         """Release the pty, the link and the socket."""
@@ -536,7 +539,7 @@ class PtyEmulator:
             raise ValueError('disconnect needs a duration in 0 .. 60000 ms')
         self._close_pty()
         self._reconnect_at = now + ms * 1e-3
-        self._say('disconnected')
+        self.say('disconnected')
         return f'ok disconnected for {ms:g} ms'
 
     def status(self) -> dict[str, object]:
@@ -556,7 +559,8 @@ class PtyEmulator:
             **self.counters, **self.faults.injected,
         }
 
-    def _say(self, text: str) -> None:
+    def say(self, text: str) -> None:
+        """Print one line of the emulator's output (prefixed with its name)."""
         print(f'serial_emulator: {text}', file=self._out, flush=True)
 
 
@@ -610,6 +614,10 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument('--watchdog', type=float, default=0.25, metavar='S',
                         help='0 V after this long without a host frame [s]; 0: off '
                              '(default: %(default)s)')
+    parser.add_argument('--realtime-priority', type=int, default=60, metavar='N',
+                        help='SCHED_FIFO priority of the emulator, the hardware the driver '
+                        "waits on (above the driver's 50), where the system permits it; "
+                        '0 = normal scheduling (default: %(default)s)')
     parser.add_argument('--link', type=Path, metavar='PATH',
                         help='keep this symbolic link pointing at the current pty')
     parser.add_argument('--control', type=Path, metavar='PATH',
@@ -633,6 +641,8 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError(f'--sample-time must be positive [s], got {args.sample_time}')
         if args.dac_code_limit <= 0:
             raise ValueError(f'--dac-code-limit must be positive, got {args.dac_code_limit}')
+        if not 0 <= args.realtime_priority <= 99:
+            raise ValueError(f'--realtime-priority must be 0-99, got {args.realtime_priority}')
         rig = EmulatedRig(preset(args.preset), sample_time=args.sample_time, seed=args.seed,
                           counts_per_rev=args.cpr, tach_counts_per_rad_s=args.tach_scale,
                           dac_volts_per_code=args.dac_full_scale / args.dac_code_limit,
@@ -650,8 +660,10 @@ def main(argv: list[str] | None = None) -> int:
     emulator = PtyEmulator(Bridge(rig, watchdog=args.watchdog), faults, link=args.link,
                            control=control, out=sys.stdout)
     emulator.stop_on_signals()
+    scheduling = raise_priority(args.realtime_priority, whole_process=True)
     try:
         emulator.start()
+        emulator.say(f'scheduling: {scheduling}')
         emulator.run()
     except OSError as error:
         if error.errno == errno.EPIPE:

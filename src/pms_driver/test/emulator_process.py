@@ -1,7 +1,8 @@
 """A serial bridge emulator process for tests: started from the source tree, stopped by PID.
 
-The emulator's first stdout lines say it is ready (device, link, control socket), and each
-control command is answered once it has taken effect, so nothing waits by sleeping.
+The emulator's first stdout lines say it is ready (device, link, control socket,
+scheduling), and each control command is answered once it has taken effect, so nothing
+waits by sleeping.
 """
 
 import os
@@ -41,6 +42,7 @@ class Emulator:
             assert self.readline(timeout=5.0) == \
                 f'serial_emulator: link {self.link} -> {self.device}'
             assert self.readline(timeout=5.0).startswith('serial_emulator: control socket')
+            assert self.readline(timeout=5.0).startswith('serial_emulator: scheduling: ')
         except BaseException:
             self.stop()  # never leave a half-started emulator running
             raise

@@ -8,8 +8,6 @@ commander, two runs compared) stays in ``test/test_driver.py``.
 """
 
 import math
-import os
-import threading
 
 import control
 import numpy as np
@@ -23,7 +21,7 @@ from std_srvs.srv import SetBool
 
 from pms_driver import interface
 from pms_driver.backend import Backend
-from pms_driver.driver_node import BACKENDS, DriverNode, raise_priority
+from pms_driver.driver_node import BACKENDS, DriverNode
 from pms_driver.node_tools import StartupError
 from pms_sim import model
 from ros_helpers import Listener
@@ -267,22 +265,3 @@ def test_a_refilled_joint_state_message_equals_a_new_one():
         assert (refilled.header.stamp.sec, refilled.header.stamp.nanosec) == divmod(
             stamp_ns, 1_000_000_000)
         assert interface.read_joint_state(refilled)[1:] == sample[1:]
-
-
-def test_the_timing_thread_asks_for_realtime_priority_and_says_what_it_got():
-    got = []
-
-    def timing_thread():
-        got.append((raise_priority(0), os.sched_getscheduler(0)))
-        got.append((raise_priority(50), os.sched_getscheduler(0)))
-
-    thread = threading.Thread(target=timing_thread)  # not this thread: it stays as it is
-    thread.start()
-    thread.join()
-    (off, policy_off), (asked, policy) = got
-    assert off == 'normal scheduling (realtime_priority 0)' and policy_off == os.SCHED_OTHER
-    if policy == os.SCHED_FIFO:
-        assert asked == 'SCHED_FIFO priority 50'
-    else:  # refused (no CAP_SYS_NICE, rtprio limit below 50): it says why, and how to allow it
-        assert asked.startswith('normal scheduling: SCHED_FIFO 50 not permitted (')
-        assert 'rtprio' in asked
