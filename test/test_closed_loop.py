@@ -453,7 +453,9 @@ def test_realtime_velocity_step_meets_the_pi_specification(backend, design, real
               'seed': 3}
     emulator = None
     if backend == 'serial':
-        emulator = Emulator(tmp_path, '--preset', 'virtual_pms', '--seed', '3')
+        # on time as hardware is, whatever else the machine runs
+        emulator = Emulator(tmp_path, '--preset', 'virtual_pms', '--seed', '3',
+                            '--realtime-priority', '60')
         params.update({'backend': 'serial', 'serial.port': str(emulator.link)})
     samples = int(0.6 * REALTIME_RATE)
     try:

@@ -7,8 +7,11 @@ clock: the simulator advances by the elapsed wall-clock time (in steps of
 ``--sample-time``), whether or not the host asks for samples; a REQUEST latches the state
 at the instant it is read and a COMMAND changes the DAC at that instant.
 The preset's ``computation_delay`` is left out: the host's delay is real here. Hardware
-answers on time, so the emulator asks for SCHED_FIFO ``--realtime-priority`` (default 60,
-above the driver's timing thread) where the system permits it, and prints how it runs.
+answers on time whatever the host's load; ``--realtime-priority 60`` (above the driver's
+timing thread) puts the emulator on SCHED_FIFO to come close, where the system permits it.
+It is off by default: simulating at 10 kHz takes some 40 % of a core, and at that priority
+the rest of a 2-core machine (a lab's analysis, its recorder) slows down. The emulator
+prints how it runs.
 
 Faults are injected on the command line (``--inject``, ``--*-rate``) or at runtime through
 a line-based UNIX socket (``--control``, printed at start), e.g.
@@ -614,10 +617,11 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument('--watchdog', type=float, default=0.25, metavar='S',
                         help='0 V after this long without a host frame [s]; 0: off '
                              '(default: %(default)s)')
-    parser.add_argument('--realtime-priority', type=int, default=60, metavar='N',
-                        help='SCHED_FIFO priority of the emulator, the hardware the driver '
-                        "waits on (above the driver's 50), where the system permits it; "
-                        '0 = normal scheduling (default: %(default)s)')
+    parser.add_argument('--realtime-priority', type=int, default=0, metavar='N',
+                        help='SCHED_FIFO priority of the emulator where the system permits '
+                        "it, e.g. 60 (above the driver's 50) to answer on time as hardware "
+                        'does; it simulates at 10 kHz, some 40 %% of a core, so 0 = normal '
+                        'scheduling by default (default: %(default)s)')
     parser.add_argument('--link', type=Path, metavar='PATH',
                         help='keep this symbolic link pointing at the current pty')
     parser.add_argument('--control', type=Path, metavar='PATH',
