@@ -41,40 +41,54 @@ def running(listener, mid_run=None):
         mid_run is None or mid_run(listener.samples[-1]))
 
 
+def node_up(ros_node, name):
+    """Return a predicate: a node called ``name`` is in the graph.
+
+    Then its process has imported its modules and built it. Samples flowing from the
+    driver do not show that: a SIGINT during the imports is Python's (a traceback), not
+    the node's.
+    """
+    return lambda: name in ros_node.node.get_node_names()
+
+
 def commanding(sample):
     """Tell whether the driver applies a command (a controller runs its loop)."""
     return sample[3] != 0.0
 
 
 #: executable -> (package, its parameters, whether a realtime driver runs beside it, what
-#: shows it is mid-run, from the last joint_states sample (None: samples flowing))
+#: shows it is mid-run, from the last joint_states sample (None: samples flowing), its
+#: node's name)
 EXECUTABLES = {
-    'driver': ('pms_driver', {'rate_hz': RATE}, False, None),
+    'driver': ('pms_driver', {'rate_hz': RATE}, False, None, 'pms_driver'),
     'velocity_controller': ('pms_controllers', {'setpoint': 50.0, 'p': 0.01, 'i': 0.0,
-                                                'sample_period': 1.0 / RATE}, True, commanding),
+                                                'sample_period': 1.0 / RATE}, True, commanding,
+                            'velocity_controller'),
     'position_controller': ('pms_controllers', {'setpoint': 1.0, 'p': 0.5,
-                                                'sample_period': 1.0 / RATE}, True, commanding),
+                                                'sample_period': 1.0 / RATE}, True, commanding,
+                            'position_controller'),
     'experiment': ('pms_ident', {'sequence': ['step'], 'initial_rest': 0.05,
                                  'step.amplitudes': [1.0], 'step.hold': 1000.0,
                                  'step.both_signs': False}, True,
-                   lambda sample: sample[3] == 1.0),  # in its 1 V step
-    'identifier': ('pms_ident', {'write_figures': False}, True, None),
-    'player': ('pms_ident', {'bag': str(REFERENCE_BAG), 'loop': True}, False, None),
-    'live': ('pms_ident', {'port': 0}, True, None),
+                   lambda sample: sample[3] == 1.0, 'experiment'),  # in its 1 V step
+    'identifier': ('pms_ident', {'write_figures': False}, True, None, 'identifier'),
+    'player': ('pms_ident', {'bag': str(REFERENCE_BAG), 'loop': True}, False, None, 'player'),
+    'live': ('pms_ident', {'port': 0}, True, None, 'live'),
 }
 
 
 @pytest.mark.parametrize('executable', list(EXECUTABLES))
 def test_ctrl_c_mid_run_is_a_clean_stop_with_exit_code_0(launch, ros_node, tmp_path,
                                                          executable):
-    package, params, with_driver, mid_run = EXECUTABLES[executable]
+    package, params, with_driver, mid_run, node_name = EXECUTABLES[executable]
     listener = Listener(ros_node, qos=RECORDING_QOS)
     if executable == 'identifier':
         params = {**params, 'output_dir': str(tmp_path / 'identification')}
     process = launch(package, executable, params=params)
     if with_driver:
         launch('pms_driver', 'driver', params={'rate_hz': RATE, 'preset': 'ideal'})
-    ros_node.spin_until(running(listener, mid_run), message=f'{executable} mid-run')
+    samples_flow, up = running(listener, mid_run), node_up(ros_node, node_name)
+    ros_node.spin_until(lambda: samples_flow() and up(), message=f'{executable} mid-run')
     assert process.poll() is None, process.log_path.read_text()
     assert process.stop() == 0, process.log_path.read_text()
 
