@@ -5,8 +5,9 @@ process at normal priority waits its turn for milliseconds, and in a realtime lo
 millisecond the controller or the device answers late holds the previous voltage for a
 period longer: a velocity step overshoots by 14 % instead of 0.6 %. Every participant of
 the loop therefore asks for SCHED_FIFO, as ros2_control's loop does: the driver's timing
-thread, the controllers' processes (every thread: the DDS receive threads are on the
-sample's path), and the serial emulator standing in for the hardware.
+thread and, one below it, its other threads (the DDS receive threads a command comes in
+on), the controllers' processes (every thread), and, when asked, the serial emulator
+standing in for the hardware.
 """
 from __future__ import annotations
 
