@@ -36,9 +36,11 @@ def raise_priority(priority: int, *, whole_process: bool = False) -> str:
     """
     if priority == 0:
         return 'normal scheduling (realtime_priority 0)'
-    threads = sorted(int(tid) for tid in os.listdir('/proc/self/task')) if whole_process else [0]
     if whole_process:
-        threads = [thread for thread in threads if not _at_least(thread, priority)]
+        threads = [thread for thread in sorted(map(int, os.listdir('/proc/self/task')))
+                   if not _at_least(thread, priority)]
+    else:
+        threads = [0]
     try:
         for thread in threads:
             os.sched_setscheduler(thread, os.SCHED_FIFO, os.sched_param(priority))

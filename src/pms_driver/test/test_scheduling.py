@@ -35,7 +35,7 @@ def test_the_calling_thread_asks_for_realtime_priority_and_says_what_it_got():
 # already at a higher priority (a timing thread) and one started after the call; prints
 # the answer, then each thread's policy and the timing thread's priority.
 _WHOLE_PROCESS = """
-import os, sys, threading
+import os, threading
 from pms_driver.scheduling import raise_priority
 release = threading.Event()
 ready = threading.Barrier(3)
