@@ -6,6 +6,9 @@ integrated exactly with the matrix exponential of the augmented system, so it is
 for any step size; friction and load enter as a torque held over the (sub-)step, and the
 computation delay splits each step into the old command for ``computation_delay`` and the
 new one for the rest. Arithmetic per step is on plain floats (no numpy allocation).
+
+scipy is imported where it is used, not at the top: every node imports this module (for
+:class:`Sample`), and scipy.linalg and scipy.signal cost each of them ~1 s of start-up.
 """
 
 from __future__ import annotations
@@ -15,8 +18,6 @@ import random
 from typing import NamedTuple
 
 import numpy as np
-import scipy.linalg
-import scipy.signal
 
 from pms_sim.errors import ParameterError
 from pms_sim.parameters import SimulatorParameters
@@ -64,6 +65,7 @@ class _Segment:
         big = np.zeros((5, 5))
         big[:3, :3] = a
         big[:3, 3:] = b
+        import scipy.linalg  # see the module docstring
         ad = scipy.linalg.expm(big * length)
         self.length = length
         self.phi = tuple(tuple(float(x) for x in row) for row in ad[:3, :3])
@@ -299,5 +301,6 @@ def _filter(ad: np.ndarray, b: np.ndarray, row: int, v: np.ndarray) -> np.ndarra
     """Return state ``row`` of x[k+1] = Ad x[k] + b v[k] from x[0] = 0, for k = 0..len(v)-1."""
     if not b.any():
         return np.zeros_like(v)
+    import scipy.signal  # see the module docstring
     num, den = scipy.signal.ss2tf(ad, b, np.eye(3)[row:row + 1], np.zeros((1, 1)))
     return scipy.signal.lfilter(num[0], den, v)
