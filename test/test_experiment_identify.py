@@ -131,6 +131,9 @@ def models(directory):
 def test_lab_program_on_the_ideal_plant(launch, ros_node, tmp_path, capsys):
     listener, output = run_lab(launch, ros_node, tmp_path, preset='ideal',
                                experiment={'program_file': str(LAB_PROGRAM)})
+    # in lockstep the program runs from sample 0 (t = 0 s), so two runs repeat exactly
+    first = listener.decoded_marks()[0]
+    assert first.event == 'start' and first.segment.index == 0 and first.segment.start == 0.0
     message = identify(ros_node, listener)
     for words in ('rad/s/V', 'rpm/V', 'ms', 'NRMSE fit', 'validated on step +2.5 V'):
         assert words in message
@@ -267,9 +270,9 @@ def test_the_program_waits_for_a_reader_of_what_it_drives(launch, ros_node):
     """No program runs into the void.
 
     Until something subscribes the experiment's target (here velocity_setpoint, no
-    controller yet) samples are not answered and no segment starts; once a reader appears
-    it is sent 0 until it has acknowledged one, then the program starts from its first
-    segment.
+    controller yet) the experiment does not even read the samples and no segment starts;
+    once a reader appears it is sent 0 until it has acknowledged one, then the program
+    starts from its first segment.
     """
     node = ros_node.node
     marks = []
@@ -291,14 +294,15 @@ def test_the_program_waits_for_a_reader_of_what_it_drives(launch, ros_node):
                         in process.log_path.read_text(), message='the experiment waiting')
     # this probe is the only possible reader: nothing can have started yet
     assert not marks
+    assert 'experiment' not in {info.node_name for info in
+                                node.get_subscriptions_info_by_topic(interface.JOINT_STATES)}
     received = []
     node.create_subscription(Float64, interface.VELOCITY_SETPOINT,
                              lambda msg: received.append(msg.data), interface.COMMAND_QOS)
     ros_node.spin_until(lambda: marks, message='the first segment mark')
     first = decode_mark(marks[0].data)
     assert first.event == 'start' and first.segment.index == 0
-    assert 'every reader of /velocity_setpoint is matched: starting' in (
-        process.log_path.read_text())
+    assert 'every reader of /velocity_setpoint is matched (1)' in process.log_path.read_text()
     # 0 until the probe had acknowledged one, then the step from the program's first sample
     ros_node.spin_until(lambda: 10.0 in received, message='the step on velocity_setpoint')
     assert received[0] == 0.0

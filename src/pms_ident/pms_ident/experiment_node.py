@@ -10,15 +10,17 @@ Publishes the segment marks on ``experiment/segments`` (:mod:`pms_ident.segment_
 :data:`SEGMENTS_QOS`), logs each segment as it starts, and exits with code 0 once the
 program is done, leaving 0 on the target (V, or a setpoint of 0).
 
-The program starts only once every reader of the target has matched the experiment. A
-subscriber count is the writer's side of discovery only: a reader the experiment has
+The program starts at the first sample the node receives, and the node subscribes
+``joint_states`` only once the link to its target is proven, so that first sample finds the
+target's readers listening: a lockstep driver (which waits for its ``joint_states`` readers
+before sample 0) then runs the program from sample 0, and two lockstep runs repeat exactly.
+A subscriber count is the writer's side of discovery only: a reader the experiment has
 matched may not have matched the experiment yet and drops what it is sent (it cost a
-realtime lab's sine its first 90 ms). So: while the target has no subscriber the latest
-sample is held unanswered (a lockstep driver waits for it; a steady 10 ms timer looks
-again); then samples are answered with 0, the value the program also ends with, until
-every reliable reader has acknowledged one (``wait_for_all_acked``), which proves the
-match. After the first 0 the node waits up to 50 ms for the acknowledgements, so with
-matched readers the program starts at the next sample and lockstep runs repeat exactly.
+realtime lab's sine its first 90 ms). So a steady 10 ms timer waits for ``target_readers``
+readers of the target (the node that takes it, and e.g. a recorder; one matched reader
+alone may be the recorder), sends them 0 (the value the program also ends with; again every
+0.1 s until acknowledged) and subscribes once every reader has acknowledged it
+(``wait_for_all_acked``), which proves the match.
 
 Ctrl-C / SIGTERM: the running segment gets an end mark with ``completed: false``, 0 is
 published, and the node exits with code 0 after that clean stop, as every node does
@@ -27,7 +29,8 @@ interrupted). :func:`pms_driver.node_tools.run_node` keeps the context valid unt
 
 Parameters (read-only: a program is fixed once it runs): ``program_file`` (a YAML file, see
 :func:`pms_ident.excitation.load_program`; its values become the defaults of the program
-parameters, which ``-p`` still overrides) and the program parameters of
+parameters, which ``-p`` still overrides), ``target``, ``target_readers`` and the program
+parameters of
 :mod:`pms_ident.excitation` (``sequence``, ``initial_rest``, ``final_rest``, ``step.*``,
 ``sine.*``, ``chirp.*``, ``prbs.*``). The defaults are the lab program
 (``config/lab_experiments.yaml``).
@@ -61,11 +64,11 @@ SEGMENTS_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                           history=HistoryPolicy.KEEP_LAST)
 #: Wall time to wait for the last command and marks to be acknowledged on exit [s].
 _FLUSH_TIMEOUT = 5.0
-#: Wall time to wait for the acknowledgements of the first 0 sent before the program [s]:
-#: matched readers answer within it, so the program starts at the next sample.
-_FIRST_ACK_WAIT = 0.05
-#: Steady-clock period of the look for a target subscriber while a sample waits [s].
+#: Steady-clock period of the look for the target's readers and their acknowledgements [s].
 _READER_POLL = 0.01
+#: Wall time after which an unacknowledged 0 is sent again [s]: a reader matched after the
+#: last one (volatile) never gets that one.
+_RESEND_ZERO = 0.1
 #: Wall time between warnings while the program waits for its readers [s].
 _WAIT_WARNING = 5.0
 
@@ -117,7 +120,10 @@ class ExperimentNode(Node):
                       'parameters', read_only=True),
                 Param('target', interface.VOLTAGE_COMMAND, 'what the program drives: the '
                       'voltage [V], or a controller setpoint [rad/s or rad] (Q13, Q18)',
-                      choices=tuple(TARGETS), read_only=True)))
+                      choices=tuple(TARGETS), read_only=True),
+                Param('target_readers', 1, 'subscribers of the target to wait for before the '
+                      'program starts, e.g. 2 for a controller and a recorder [1]',
+                      limits=(1, 100), read_only=True)))
             source, target = setup['program_file'], setup['target']
             limit, unit = TARGETS[target]
             defaults = load_program(source, limit=limit) if source else Program(limit=limit)
@@ -131,26 +137,20 @@ class ExperimentNode(Node):
         self._unit = unit
         self._command_pub = self.create_publisher(Float64, target, interface.COMMAND_QOS)
         self._marks_pub = self.create_publisher(String, SEGMENTS_TOPIC, SEGMENTS_QOS)
-        self.create_subscription(JointState, interface.JOINT_STATES, self._on_sample,
-                                 interface.SAMPLE_QOS)
+        self._target_readers = setup['target_readers']
         self._last_command: float | None = None
-        self._unanswered: JointState | None = None  # a sample held until the target has a reader
-        self._waiting_since: float | None = None
-        self._reader_poll = self.create_timer(_READER_POLL, self._answer_held_sample,
+        self._zero_sent_at: float | None = None
+        self._waiting_since = time.monotonic()
+        self._reader_poll = self.create_timer(_READER_POLL, self._prove_target_link,
                                               clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(
             f'program{" from " + source if source else ""}: {self._runner.count} segments, '
             f'{program.duration:.4g} s planned ({", ".join(program.sequence)}); waiting for '
-            f'{interface.JOINT_STATES}')
+            f'{self._target_readers} reader(s) of {self._command_pub.topic_name}')
 
     def _on_sample(self, msg: JointState) -> None:
-        if self.exit_code is not None:
-            return
-        if self._runner.start_time is None:
-            self._unanswered = msg
-            self._answer_held_sample()
-            return
-        self._run(msg)
+        if self.exit_code is None:
+            self._run(msg)
 
     def _run(self, msg: JointState) -> None:
         """Answer ``msg`` with the program's command and publish its marks."""
@@ -167,38 +167,31 @@ class ExperimentNode(Node):
             self.get_logger().info(f'done: {self._runner.count} segments; holding 0 {self._unit}')
             self.exit_code = 0
 
-    def _answer_held_sample(self) -> None:
-        """Answer the held sample before the program runs.
-
-        With 0 once the target has a subscriber, or start the program with it once every
-        reader acknowledged a 0.
-        """
-        msg = self._unanswered
-        if msg is None or self.exit_code is not None:
-            return
+    def _prove_target_link(self) -> None:
+        """Send the target's readers 0 until each acknowledged it; then subscribe joint_states."""
         topic = self._command_pub.topic_name
         now = time.monotonic()
-        if self._waiting_since is None:
-            self._waiting_since = now
-        elif now - self._waiting_since > _WAIT_WARNING:
+        readers = self._command_pub.get_subscription_count()
+        if now - self._waiting_since > _WAIT_WARNING:
             self.get_logger().warning(
-                f'still waiting for every reader of {topic} after '
-                f'{now - self._waiting_since:.0f} s', throttle_duration_sec=_WAIT_WARNING)
-        if self._command_pub.get_subscription_count() == 0:
+                f'still waiting for {self._target_readers} reader(s) of {topic} to acknowledge '
+                f'a 0 after {now - self._waiting_since:.0f} s ({readers} matched)',
+                throttle_duration_sec=_WAIT_WARNING)
+        if readers < self._target_readers:
             # discovery can take seconds on a busy machine: nobody would take the program
             self.get_logger().info(f'waiting for a subscriber of {topic}', once=True)
             return
-        self._unanswered = None
-        if self._last_command is not None and self._command_pub.wait_for_all_acked(
-                Duration(seconds=0)):
-            self.get_logger().info(f'every reader of {topic} is matched: starting')
-            self._reader_poll.cancel()
-            self._run(msg)
+        if self._zero_sent_at is None or now - self._zero_sent_at > _RESEND_ZERO:
+            self._publish_command(0.0)
+            self._zero_sent_at = now
             return
-        first = self._last_command is None
-        self._publish_command(0.0)
-        if first:
-            self._command_pub.wait_for_all_acked(Duration(seconds=_FIRST_ACK_WAIT))
+        if not self._command_pub.wait_for_all_acked(Duration(seconds=0)):
+            return
+        self._reader_poll.cancel()
+        self.get_logger().info(f'every reader of {topic} is matched ({readers}): the program '
+                               f'starts at the first {interface.JOINT_STATES} sample')
+        self.create_subscription(JointState, interface.JOINT_STATES, self._on_sample,
+                                 interface.SAMPLE_QOS)
 
     def _publish_marks(self, marks: tuple[SegmentMark, ...]) -> None:
         for mark in marks:

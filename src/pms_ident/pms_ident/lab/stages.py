@@ -17,6 +17,10 @@ from pms_ident.lab.runtime import Monitor, Progress, stage, wait_for_exit
 
 __all__ = ['fresh', 'open_loop_stage', 'closed_loop_stage']
 
+#: Readers of what an experiment drives that it waits for: the driver or the controller,
+#: and the recorder (a live view reads it too only while a client shows it).
+TARGET_READERS = 2
+
 
 def fresh(bag: Path) -> Path:
     """Remove a previous run's bag at ``bag`` (the lab owns its output directory)."""
@@ -36,8 +40,8 @@ def open_loop_stage(options: LabOptions, *, env: dict, monitor: Monitor) -> dict
             ('pms_ident', 'recorder', {'parameters': {'output': str(bag), 'topics': RECORDED}}),
             ('pms_ident', 'identifier', {'parameters': {
                 'output_dir': str(identifier_dir), 'validation_amplitude': 2.5}})],
-            actors=[('pms_ident', 'experiment',
-                     {'parameters': {'program_file': str(program)}})])
+            actors=[('pms_ident', 'experiment', {'parameters': {
+                'program_file': str(program), 'target_readers': TARGET_READERS}})])
         progress = Progress('Q5-Q9 steps and sine sweep', load_program(program).duration)
         wait_for_exit(experiment, current, monitor, progress, timeout=1200.0)
         current.stop_driver()  # its last samples reach the identifier before it is asked
@@ -64,7 +68,8 @@ def closed_loop_stage(options: LabOptions, name: str, *, env: dict, monitor: Mon
         'parameters': {'sample_period': 1.0 / options.rate_hz, **overrides}})]
     if program is not None:
         actors.append(('pms_ident', 'experiment', {'parameters': {
-            'program_file': str(program), 'target': f'{loop}_setpoint'}}))
+            'program_file': str(program), 'target': f'{loop}_setpoint',
+            'target_readers': TARGET_READERS}}))
         duration = load_program(program, limit=TARGETS[f'{loop}_setpoint'][0]).duration
     with stage(name, env=env, logs=options.output / 'logs') as current:
         started = current.start_all(options, monitor, observers=[
