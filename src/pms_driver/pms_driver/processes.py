@@ -18,10 +18,11 @@ import os
 import signal
 import subprocess
 import tempfile
+import time
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-__all__ = ['executable_path', 'ros_arguments', 'reserve_domain', 'NodeProcess']
+__all__ = ['executable_path', 'ros_arguments', 'reserve_domain', 'NodeProcess', 'stop_all']
 
 
 def executable_path(package: str, executable: str) -> Path:
@@ -132,6 +133,7 @@ class NodeProcess:
             command, env=dict(env) if env is not None else None, stdout=out,
             stderr=subprocess.STDOUT if out is not None else None, stdin=subprocess.DEVNULL,
             cwd=cwd)
+        self._interrupted = False
 
     @property
     def pid(self) -> int:
@@ -146,10 +148,19 @@ class NodeProcess:
         """Wait for the process to end by itself; return its exit code."""
         return self.process.wait(timeout=timeout)
 
-    def stop(self, *, timeout: float = 10.0) -> int:
-        """SIGINT, then SIGKILL after ``timeout`` [s]; return the exit code."""
-        if self.process.poll() is None:
+    def interrupt(self) -> None:
+        """SIGINT now, once, without waiting (:meth:`stop` then waits for the exit)."""
+        if self.process.poll() is None and not self._interrupted:
             self.process.send_signal(signal.SIGINT)
+            self._interrupted = True
+
+    def stop(self, *, timeout: float = 10.0) -> int:
+        """SIGINT (unless :meth:`interrupt` sent it), then SIGKILL after ``timeout`` [s].
+
+        Returns the exit code.
+        """
+        if self.process.poll() is None:
+            self.interrupt()
             try:
                 self.process.wait(timeout=timeout)
             except subprocess.TimeoutExpired:
@@ -171,3 +182,15 @@ class NodeProcess:
 
     def __exit__(self, *exc) -> None:
         self.stop()
+
+
+def stop_all(processes: Sequence[NodeProcess], *, timeout: float = 10.0) -> None:
+    """Stop ``processes`` together: SIGINT to each at once, then SIGKILL after ``timeout`` [s].
+
+    Their clean shutdowns (a bag closed, a last 0 acknowledged) then overlap.
+    """
+    for process in processes:
+        process.interrupt()
+    deadline = time.monotonic() + timeout
+    for process in processes:
+        process.stop(timeout=max(deadline - time.monotonic(), 0.0))

@@ -20,7 +20,7 @@ from std_srvs.srv import Trigger
 
 from pms_driver import interface
 from pms_driver.node_tools import call_service
-from pms_driver.processes import NodeProcess, ros_arguments
+from pms_driver.processes import NodeProcess, ros_arguments, stop_all
 from pms_ident.lab.options import LabError, LabOptions
 
 __all__ = ['Progress', 'Monitor', 'Stage', 'stage', 'wait_for_exit']
@@ -254,10 +254,9 @@ class Stage:
                 process.stop(timeout=10.0)
 
     def stop(self) -> None:
-        """Stop every process, the driver first so no new samples arrive."""
+        """Stop every process, the driver first so no new samples arrive, then the rest at once."""
         self.stop_driver()
-        for process in self.processes:
-            process.stop(timeout=10.0)
+        stop_all(self.processes, timeout=10.0)
 
 
 @contextlib.contextmanager
