@@ -199,13 +199,62 @@ def test_closed_loop_metrics_are_against_the_setpoint(quick_lab):
     assert overshoot == pytest.approx(expected, abs=1e-6)
 
 
-def test_interrupted_lab_stops_every_process(tmp_path):
+def _numbers(tree, path=''):
+    """Yield (path, value) of every leaf of a results.json tree."""
+    if isinstance(tree, dict):
+        for key, value in tree.items():
+            yield from _numbers(value, f'{path}/{key}')
+    elif isinstance(tree, list):
+        for index, value in enumerate(tree):
+            yield from _numbers(value, f'{path}[{index}]')
+    else:
+        yield path, tree
+
+
+#: results of the setpoint programs (Q13 and Q18 sinusoids): in lockstep the experiment's
+#: setpoint for a sample races the controller's answer to it, so they vary in the third digit
+RACING = ('/Q13/sine/', '/Q18/kd_sine/')
+
+
+def test_results_do_not_depend_on_how_many_experiments_run_at_once(quick_lab, tmp_path):
+    """The quick lab again, its closed-loop experiments one at a time: the same numbers.
+
+    The fixture's ran three at once, each on a domain of its own; lockstep makes every
+    number but the setpoint programs' comparisons repeat to 1e-9.
+    """
+    process, output, report = quick_lab
+    assert process.returncode == 0, output
+    env = {**os.environ, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
+    again = run_lab(['--quick', '--jobs', '1', '--output', str(tmp_path / 'report')], env=env,
+                    cwd=tmp_path)
+    try:
+        second, _ = again.communicate(timeout=600)
+    finally:
+        if again.poll() is None:
+            os.killpg(again.pid, signal.SIGKILL)
+            again.wait()
+    assert again.returncode == 0, second
+    assert '3 closed-loop experiments at once' in output
+    first = dict(_numbers(json.loads((report / 'results.json').read_text())))
+    repeated = dict(_numbers(json.loads((tmp_path / 'report' / 'results.json').read_text())))
+    assert first.keys() == repeated.keys()
+    compared = [key for key, value in first.items()
+                if isinstance(value, (int, float)) and not key.startswith(RACING)]
+    assert len(compared) > 400
+    differ = {key: (first[key], repeated[key]) for key in compared
+              if repeated[key] != pytest.approx(first[key], rel=1e-9, abs=1e-12, nan_ok=True)}
+    assert not differ
+
+
+@pytest.mark.parametrize('running', ['Q5-Q9', 'velocity step'])
+def test_interrupted_lab_stops_every_process(tmp_path, running):
+    """Ctrl-C while the open loop runs, and while closed-loop experiments run at once."""
     env = {**os.environ, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
     process = run_lab(['--quick', '--output', str(tmp_path / 'report')], env=env,
                       cwd=tmp_path)
     try:
         for line in process.stdout:
-            if 'Q5-Q9' in line:  # the open-loop experiment's processes are running
+            if running in line:  # that experiment's processes are running
                 break
         process.send_signal(signal.SIGINT)
         output = process.communicate(timeout=120)[0]

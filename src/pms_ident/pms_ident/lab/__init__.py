@@ -1,8 +1,10 @@
 """``ros2 run pms_ident lab``: the whole MEM01 lab (Q1–Q18) as ROS nodes, and its report.
 
-Every experiment runs the installed executables as separate processes on one ROS domain —
+Every experiment runs the installed executables as separate processes on a ROS domain —
 driver, recorder, experiment, identifier, controllers — and is captured as a rosbag2 MCAP
-bag; the analysis reads those bags. The modules follow the data:
+bag; the analysis reads those bags. In lockstep the closed-loop experiments run several at
+once (``--jobs``), each on a domain of its own; the results are those of one at a time.
+The modules follow the data:
 
 1. run — :mod:`~pms_ident.lab.options` (what to run on), :mod:`~pms_ident.lab.experiments`
    (setpoints and programs), :mod:`~pms_ident.lab.runtime` (processes, the monitor node)

@@ -137,24 +137,26 @@ def loop_delay(options: LabOptions) -> float:
 
 
 def closed_loop_comparison(*, model, dead_time: float,
-                           cases: dict[str, tuple[str, Any, Path, float | dict]],
+                           cases: dict[str, tuple[str, Any, Path, float | dict, float]],
                            options: LabOptions) -> dict[str, Any]:
     """Rig (bag) versus simulation for each closed loop run.
 
-    ``cases``: name -> (loop, gains, bag, what): ``what`` is the setpoint step [rad/s or
-    rad] or the sinusoid's parameters (offset, amplitude [rad/s or rad], frequency
-    [rad/s]). The simulation is the handout's (``model`` without delay, as MATLAB
-    ``step``/``lsim`` of the identified model) and, on the real loop, the same with the
-    loop's ``dead_time`` [s].
+    ``cases``: name -> (loop, gains, bag, what, duration): ``what`` is the setpoint step
+    [rad/s or rad] or the sinusoid's parameters (offset, amplitude [rad/s or rad],
+    frequency [rad/s]); a step is compared over its first ``duration`` [s] from the
+    controller's first command (the bag holds more: the driver runs until the stage stops
+    it, a moment that varies from run to run). The simulation is the handout's (``model``
+    without delay, as MATLAB ``step``/``lsim`` of the identified model) and, on the real
+    loop, the same with the loop's ``dead_time`` [s].
     """
     delay_free = dataclasses.replace(model, delay=0.0)
     comparison = {}
     topics = options.recorded_topics()
-    for name, (loop, gains, bag, what) in cases.items():
+    for name, (loop, gains, bag, what, duration) in cases.items():
         step = None if isinstance(what, dict) else what
         data = read_run(bag, topic=topics['joint_states_topic'])
         if step is not None:
-            data = _from_first_command(data)
+            data = _step_window(data, duration)
         y = data['velocity'] if loop == 'velocity' else data['position']
         t = data['t']
         if step is None:
@@ -197,15 +199,17 @@ def closed_loop_comparison(*, model, dead_time: float,
     return comparison
 
 
-def _from_first_command(data: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """Cut a step run to start at the sample before the controller's first command.
+def _step_window(data: dict[str, np.ndarray], duration: float) -> dict[str, np.ndarray]:
+    """Cut a step run to ``duration`` [s] from the sample before the controller's first command.
 
     In realtime the driver samples before the controller is up.
     """
     active = np.flatnonzero(data['voltage'] != 0.0)
     first = max(int(active[0]) - 1, 0) if active.size else 0
-    cut = {key: value[first:] for key, value in data.items()}
-    cut['t'] = cut['t'] - cut['t'][0]
+    t = data['t'][first:] - data['t'][first]
+    last = int(np.searchsorted(t, duration + 0.5 * float(np.median(np.diff(t))), side='right'))
+    cut = {key: value[first:first + last] for key, value in data.items()}
+    cut['t'] = t[:last]
     return cut
 
 

@@ -26,13 +26,16 @@ from pms_ident.lab.experiments import POSITION_SINE, POSITION_STEP, setpoint_pro
     VELOCITY_SINE, VELOCITY_STEP
 from pms_ident.lab.handout_page import write_handout_page
 from pms_ident.lab.options import LabError, LabOptions
-from pms_ident.lab.runtime import Monitor
-from pms_ident.lab.stages import closed_loop_stage, open_loop_stage
+from pms_ident.lab.runtime import LAB_DOMAINS, Monitor
+from pms_ident.lab.stages import closed_loop_stages, open_loop_stage
 
-__all__ = ['MAX_DOMAIN', 'environment_domain', 'main', 'run_lab']
+__all__ = ['MAX_DOMAIN', 'PARALLEL_JOBS', 'environment_domain', 'main', 'run_lab']
 
 #: Largest ROS_DOMAIN_ID that is safe on every platform (the ROS 2 documentation's 101).
 MAX_DOMAIN = 101
+#: Closed-loop experiments run at once by default (lockstep, domains of the lab's choosing):
+#: each is mostly process start-up and discovery, which overlap well on 2 cores.
+PARALLEL_JOBS = 3
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -49,6 +52,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--live', action='store_true',
                         help='serve the live view (Foxglove WebSocket) of the running lab')
     parser.add_argument('--live-port', type=int, default=8765, help='port of the live view')
+    parser.add_argument('--jobs', type=int, choices=range(1, 7), metavar='1-6',
+                        help='closed-loop experiments run at once, each in a ROS domain of its '
+                        f'own (lockstep only; default: {PARALLEL_JOBS} when the lab picks its '
+                        'domains, 1 with --domain, ROS_DOMAIN_ID, --live or a serial rig)')
     parser.add_argument('--namespace', default='',
                         help="the rig's namespace, e.g. /rig2 (default: none)")
     parser.add_argument('--domain', type=int, choices=range(0, MAX_DOMAIN + 1),
@@ -58,6 +65,10 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.backend == 'serial' and not args.serial_port:
         parser.error('--backend serial needs --serial-port')
+    if (args.jobs or 1) > 1 and (args.backend == 'serial' or args.live):
+        parser.error('--jobs: ' + ('a serial rig runs one experiment at a time'
+                                   if args.backend == 'serial' else
+                                   '--live follows one domain, and each job has its own'))
     try:
         options = LabOptions(output=args.output, backend=args.backend, preset=args.preset,
                              rate_hz=args.rate, quick=args.quick, serial_port=args.serial_port,
@@ -65,6 +76,8 @@ def main(argv: list[str] | None = None) -> int:
         domain = args.domain if args.domain is not None else environment_domain(os.environ)
     except LabError as error:
         parser.error(str(error))
+    jobs = args.jobs or (PARALLEL_JOBS if options.lockstep and domain is None and not args.live
+                         else 1)
     started = time.monotonic()
     print(f'lab: {default_to_local_discovery()}', flush=True)  # the lab's own monitor node too
     heartbeat = default_to_fast_heartbeat()
@@ -72,16 +85,18 @@ def main(argv: list[str] | None = None) -> int:
         print(f'lab: {heartbeat}', flush=True)
     try:
         with (contextlib.nullcontext(domain) if domain is not None
-              else reserve_domain(first=101 - 30, last=100)) as domain:
+              else reserve_domain(first=LAB_DOMAINS[0], last=LAB_DOMAINS[1])) as domain:
             # discovery and heartbeat as the defaults above left them
             env = {**os.environ, 'ROS_DOMAIN_ID': str(domain), 'PYTHONUNBUFFERED': '1'}
             where = f', namespace {options.namespace}' if options.namespace else ''
             print(f'lab: ROS domain {domain}{where}, backend {options.backend}'
                   f'{" (" + options.preset + ", lockstep)" if options.lockstep else ""}, '
-                  f'{options.rate_hz:g} Hz, report in {options.output}/', flush=True)
+                  f'{options.rate_hz:g} Hz, report in {options.output}/'
+                  f'{f"; {jobs} closed-loop experiments at once" if jobs > 1 else ""}',
+                  flush=True)
             live = _start_live(options, env=env, port=args.live_port) if args.live else None
             try:
-                page = run_lab(options, env=env, domain=domain)
+                page = run_lab(options, env=env, domain=domain, jobs=jobs)
             finally:
                 if live is not None:
                     live.stop()
@@ -124,8 +139,12 @@ def environment_domain(environ: dict) -> int | None:
     return int(text)
 
 
-def run_lab(options: LabOptions, *, env: dict, domain: int) -> Path:
-    """Run every stage, analyse, and write the report; return the page's path."""
+def run_lab(options: LabOptions, *, env: dict, domain: int, jobs: int = 1) -> Path:
+    """Run every stage, analyse, and write the report; return the page's path.
+
+    ``jobs``: closed-loop experiments run at once (see
+    :func:`~pms_ident.lab.stages.closed_loop_stages`).
+    """
     out = options.output
     out.mkdir(parents=True, exist_ok=True)
     if (out / 'logs').exists():
@@ -164,24 +183,24 @@ def run_lab(options: LabOptions, *, env: dict, domain: int) -> Path:
             'position_real_loop': ('position', position_file, {'setpoint': POSITION_STEP},
                                    0.5),
         }
-        runs = {}
-        for name, (loop, params_file, overrides, what) in stages.items():
-            sine = isinstance(what, dict)
-            runs[name] = closed_loop_stage(
-                options, name, env=env, monitor=monitor, loop=loop, params_file=params_file,
-                overrides=overrides, duration=0.0 if sine else what,
-                program=setpoint_program(options, name, sine=what) if sine else None)
+        durations = {name: 0.0 if isinstance(what, dict) else what
+                     for name, (_, _, _, what) in stages.items()}
+        runs = closed_loop_stages(options, {
+            name: {'loop': loop, 'params_file': params_file, 'overrides': overrides,
+                   'duration': durations[name],
+                   'program': (setpoint_program(options, name, sine=what)
+                               if isinstance(what, dict) else None)}
+            for name, (loop, params_file, overrides, what) in stages.items()},
+            env=env, monitor=monitor, jobs=jobs)
     finally:
         monitor.close()
     real_loop = design.position.tachometer_gains
-    cases = {'velocity_step': ('velocity', pi_gains, runs['velocity_step'], VELOCITY_STEP),
-             'velocity_sine': ('velocity', pi_gains, runs['velocity_sine'], VELOCITY_SINE),
-             'position_p': ('position', p_gains, runs['position_p'], POSITION_STEP),
-             'position_tachometer': ('position', kd_gains, runs['position_tachometer'],
-                                     POSITION_STEP),
-             'position_sine': ('position', kd_gains, runs['position_sine'], POSITION_SINE),
-             'position_real_loop': ('position', real_loop, runs['position_real_loop'],
-                                    POSITION_STEP)}
+    gains = {'velocity_step': pi_gains, 'velocity_sine': pi_gains, 'position_p': p_gains,
+             'position_tachometer': kd_gains, 'position_sine': kd_gains,
+             'position_real_loop': real_loop}
+    cases = {name: (loop, gains[name], runs[name],
+                    what if isinstance(what, dict) else overrides['setpoint'], durations[name])
+             for name, (loop, _, overrides, what) in stages.items()}
     comparison = closed_loop_comparison(model=model, dead_time=design.velocity_pi.dead_time,
                                         cases=cases, options=options)
     return write_handout_page(

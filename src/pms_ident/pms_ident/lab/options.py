@@ -81,8 +81,11 @@ class LabOptions:
         params: dict[str, Any] = {'backend': self.backend, 'rate_hz': float(self.rate_hz),
                                   'command_timeout': 0.1}
         if self.lockstep:
+            # the lockstep_timeout is long enough never to fire while the lab runs: once an
+            # experiment has left, the driver waits for its stop instead of stepping on
+            # without commands as the moment of the stop allows (a bag's length would vary)
             params.update(time_mode='lockstep', preset=self.preset, seed=self.seed,
-                          lockstep_subscribers=subscribers, lockstep_timeout=2.0)
+                          lockstep_subscribers=subscribers, lockstep_timeout=30.0)
         else:
             params['time_mode'] = 'realtime'
         if self.backend == 'serial':

@@ -14,7 +14,7 @@ from typing import Any, Callable, Iterator
 
 from diagnostic_msgs.msg import DiagnosticArray
 import rclpy
-from rclpy.executors import SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
@@ -23,8 +23,10 @@ from pms_driver.node_tools import call_service
 from pms_driver.processes import NodeProcess, ros_arguments, stop_all
 from pms_ident.lab.options import LabError, LabOptions
 
-__all__ = ['Progress', 'Monitor', 'Stage', 'stage', 'wait_for_exit']
+__all__ = ['LAB_DOMAINS', 'Progress', 'Monitor', 'Stage', 'stage', 'wait_for_exit']
 
+#: The ROS_DOMAIN_IDs the lab reserves for itself when none is given (first, last).
+LAB_DOMAINS = (71, 100)
 #: The driver's process name (package/executable).
 DRIVER = 'pms_driver/driver'
 #: Spins in a row that handle no message before the monitor's queue counts as empty [1].
@@ -32,15 +34,20 @@ _IDLE_SPINS = 5
 
 
 class Progress:
-    """A one-line progress bar with the time left, fed with experiment time [s]."""
+    """A one-line progress bar with the time left, fed with experiment time [s].
 
-    def __init__(self, label: str, total: float, stream=sys.stdout) -> None:
+    On a terminal the bar is redrawn in place; elsewhere, or with ``lines`` (several
+    experiments at once), it is a line at 0, 25, 50, 75 and 100 %.
+    """
+
+    def __init__(self, label: str, total: float, stream=sys.stdout, *,
+                 lines: bool = False) -> None:
         self.label = label
         self.total = max(total, 1e-9)
         self.stream = stream
         self.started = time.monotonic()
         self.shown = -1
-        self.tty = stream.isatty()
+        self.tty = stream.isatty() and not lines
 
     def update(self, done: float) -> None:
         """Show ``done`` seconds of ``total``."""
@@ -65,15 +72,17 @@ class Progress:
 
 
 class Monitor:
-    """The lab's own rclpy node: follows joint_states for progress and calls services."""
+    """The lab's own rclpy node: follows joint_states for progress and calls services.
 
-    def __init__(self, domain: int, *, namespace: str = '') -> None:
+    One per domain the lab runs on, each with its own ``name`` (rosout tells them apart).
+    """
+
+    def __init__(self, domain: int, *, namespace: str = '', name: str = 'lab_monitor') -> None:
         self._driver_status = interface.diagnostic_name(f'{namespace}/pms_driver')
         self.context = rclpy.context.Context()
         rclpy.init(context=self.context, domain_id=domain)
-        self.node = rclpy.create_node('lab_monitor', namespace=namespace or None,
-                                      context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
+        self.node = rclpy.create_node(name, namespace=namespace or None, context=self.context)
+        self.executor = EventsExecutor(context=self.context)
         self.executor.add_node(self.node)
         self._handled = 0  # callbacks run, to tell when the queue is empty
         self.restart()

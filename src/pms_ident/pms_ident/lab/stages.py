@@ -6,20 +6,25 @@ See :mod:`pms_ident.lab` for the whole run; what each experiment does is in
 
 from __future__ import annotations
 
+import contextlib
 import shutil
+import time
 from pathlib import Path
 from typing import Any
 
+from pms_driver.processes import reserve_domain
 from pms_ident.excitation import TARGETS, load_program
 from pms_ident.lab.experiments import open_loop_program, RECORDED
 from pms_ident.lab.options import LabError, LabOptions
-from pms_ident.lab.runtime import Monitor, Progress, stage, wait_for_exit
+from pms_ident.lab.runtime import LAB_DOMAINS, Monitor, Progress, stage, wait_for_exit
 
-__all__ = ['fresh', 'open_loop_stage', 'closed_loop_stage']
+__all__ = ['fresh', 'open_loop_stage', 'ClosedLoopRun', 'closed_loop_stages']
 
 #: Readers of what an experiment drives that it waits for: the driver or the controller,
 #: and the recorder (a live view reads it too only while a client shows it).
 TARGET_READERS = 2
+#: Wall time a closed-loop experiment may take [s].
+_TIMEOUT = 600.0
 
 
 def fresh(bag: Path) -> Path:
@@ -53,35 +58,114 @@ def open_loop_stage(options: LabOptions, *, env: dict, monitor: Monitor) -> dict
             'identifier_dir': identifier_dir}
 
 
-def closed_loop_stage(options: LabOptions, name: str, *, env: dict, monitor: Monitor,
-                      loop: str, params_file: Path, overrides: dict[str, Any],
-                      duration: float = 0.0, program: Path | None = None) -> Path:
-    """Run a controller against the driver; return the bag.
+class ClosedLoopRun:
+    """A closed-loop experiment while it runs (Q13, Q18): a controller against the driver.
 
-    It runs for ``duration`` [s] of experiment time (a step from the ``setpoint`` override)
-    or until a setpoint ``program`` ends.
+    Starts its stage's processes; :meth:`poll` follows it until it has run ``duration`` [s]
+    of experiment time (a step from the ``setpoint`` override) or its setpoint ``program``
+    ended; :meth:`close` stops them. ``bag`` is what it recorded.
     """
-    bag = fresh(options.output / 'bags' / name)
-    monitor.restart()
-    actors = [('pms_controllers', f'{loop}_controller', {
-        'parameter_files': [params_file],
-        'parameters': {'sample_period': 1.0 / options.rate_hz, **overrides}})]
-    if program is not None:
-        actors.append(('pms_ident', 'experiment', {'parameters': {
-            'program_file': str(program), 'target': f'{loop}_setpoint',
-            'target_readers': TARGET_READERS}}))
-        duration = load_program(program, limit=TARGETS[f'{loop}_setpoint'][0]).duration
-    with stage(name, env=env, logs=options.output / 'logs') as current:
-        started = current.start_all(options, monitor, observers=[
-            ('pms_ident', 'recorder', {'parameters': {'output': str(bag),
-                                                      'topics': RECORDED}})], actors=actors)
-        progress = Progress(name.replace('_', ' '), duration)
+
+    def __init__(self, options: LabOptions, name: str, *, env: dict, monitor: Monitor,
+                 loop: str, params_file: Path, overrides: dict[str, Any],
+                 duration: float = 0.0, program: Path | None = None,
+                 lines: bool = False) -> None:
+        self.name = name
+        self.bag = fresh(options.output / 'bags' / name)
+        self.monitor = monitor
+        actors = [('pms_controllers', f'{loop}_controller', {
+            'parameter_files': [params_file],
+            'parameters': {'sample_period': 1.0 / options.rate_hz, **overrides}})]
         if program is not None:
-            wait_for_exit(started[-1], current, monitor, progress, timeout=600.0)
+            actors.append(('pms_ident', 'experiment', {'parameters': {
+                'program_file': str(program), 'target': f'{loop}_setpoint',
+                'target_readers': TARGET_READERS}}))
+            duration = load_program(program, limit=TARGETS[f'{loop}_setpoint'][0]).duration
+        self.duration = duration
+        self._stack = contextlib.ExitStack()
+        monitor.restart()
+        self._stage = self._stack.enter_context(
+            stage(name, env=env, logs=options.output / 'logs'))
+        try:
+            started = self._stage.start_all(options, monitor, observers=[
+                ('pms_ident', 'recorder', {'parameters': {'output': str(self.bag),
+                                                          'topics': RECORDED}})],
+                actors=actors)
+        except BaseException:
+            self.close()
+            raise
+        self._experiment = started[-1] if program is not None else None
+        self._deadline = time.monotonic() + _TIMEOUT
+        self.progress = Progress(name.replace('_', ' '), duration, lines=lines)
+
+    def poll(self, timeout: float = 0.05) -> bool:
+        """Spin the monitor up to ``timeout`` [s]; return True once the experiment is done.
+
+        Raises
+        ------
+        LabError
+            A process failed, or the experiment did not end within 600 s.
+        """
+        self._stage.check_alive()
+        if self._experiment is not None:
+            if self._experiment.poll() is not None:  # 0: check_alive saw no failure
+                self.progress.close()
+                return True
+            done = self.monitor.elapsed
         else:
-            while monitor.active_elapsed < duration:
-                current.check_alive()
-                monitor.spin_once()
-                progress.update(monitor.active_elapsed)
-            progress.close()
-    return bag
+            done = self.monitor.active_elapsed
+            if done >= self.duration:
+                self.progress.close()
+                return True
+        if time.monotonic() > self._deadline:
+            raise LabError(f'{self.name} did not finish within {_TIMEOUT:g} s')
+        self.monitor.spin_once(timeout)
+        self.progress.update(done)
+        return False
+
+    def close(self) -> None:
+        """Stop the stage's processes."""
+        self._stack.close()
+
+
+def closed_loop_stages(options: LabOptions, runs: dict[str, dict[str, Any]], *, env: dict,
+                       monitor: Monitor, jobs: int = 1) -> dict[str, Path]:
+    """Run the closed-loop experiments ``runs`` (name: :class:`ClosedLoopRun` arguments).
+
+    Up to ``jobs`` at once. One at a time, each runs in the lab's domain with its
+    ``monitor``; several at once (lockstep only: one rig runs one experiment), each runs in
+    a ROS domain of its own, reserved like the lab's (:data:`LAB_DOMAINS`), with a monitor of
+    its own, so their topics never meet and the results are those of one at a time.
+
+    Returns
+    -------
+    dict
+        The bag of each run, by name.
+    """
+    pending = list(runs.items())
+    running: list[tuple[ClosedLoopRun, contextlib.ExitStack]] = []
+    bags = {}
+    with contextlib.ExitStack() as everything:
+        while pending or running:
+            while pending and len(running) < jobs:
+                name, kwargs = pending.pop(0)
+                own = contextlib.ExitStack()
+                everything.callback(own.close)
+                run_env, run_monitor = env, monitor
+                if jobs > 1:
+                    domain = own.enter_context(reserve_domain(first=LAB_DOMAINS[0],
+                                                              last=LAB_DOMAINS[1]))
+                    run_env = {**env, 'ROS_DOMAIN_ID': str(domain)}
+                    run_monitor = Monitor(domain, namespace=options.namespace,
+                                          name=f'lab_monitor_{name}')
+                    own.callback(run_monitor.close)
+                run = ClosedLoopRun(options, name, env=run_env, monitor=run_monitor,
+                                    lines=jobs > 1, **kwargs)
+                own.callback(run.close)
+                running.append((run, own))
+            for run, own in list(running):
+                if run.poll(timeout=0.05 / len(running)):
+                    own.close()
+                    bags[run.name] = run.bag
+                    running.remove((run, own))
+    return {name: bags[name] for name in runs}
