@@ -6,10 +6,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from mcap.reader import make_reader
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
 from pms_ident.bag.decode import decode
+from pms_ident.bag.mcap_file import McapFileWriter
 from pms_ident.bag.metadata import make_qos_profile
 from pms_ident.bag.reader import BagReader
 from pms_ident.bag.synthetic import synthetic_joint_states, write_joint_state_bag
@@ -151,3 +153,54 @@ def test_reading_our_bag_raises_no_warning(tmp_path):
         warnings.simplefilter('error')
         with BagReader(tmp_path / 'ok') as bag:
             assert bag.info.complete
+
+
+def _mcap(path, messages, *, chunk_size):
+    """Write ``(topic, log time [ns])`` messages in this order into chunks of ``chunk_size``."""
+    with open(path, 'wb', buffering=0) as stream:
+        writer = McapFileWriter(stream, profile='ros2', library='test', chunk_size=chunk_size)
+        schema = writer.add_schema(name='std_msgs/msg/Float64', encoding='ros2msg',
+                                   data=b'float64 data')
+        channels = {topic: writer.add_channel(topic=topic, message_encoding='cdr',
+                                              schema_id=schema, metadata={})
+                    for topic in dict.fromkeys(topic for topic, _ in messages)}
+        for k, (topic, log_time) in enumerate(messages):
+            writer.write_message(channels[topic], bytes([k]), log_time, log_time - 1, k)
+        writer.close()
+    return path
+
+
+def _mcap_library_order(path, topics=None):
+    """Return the messages in log-time order as the mcap library reads them (the reference)."""
+    with open(path, 'rb') as stream:
+        return [(channel.topic, message.data, message.log_time)
+                for _, channel, message in make_reader(stream).iter_messages(
+                    topics=topics, log_time_order=True)]
+
+
+@pytest.mark.parametrize('log_times, chunk_size', [
+    ([10, 20, 30, 40, 50, 60], 100),   # in order, several chunks
+    ([10, 30, 20, 40, 60, 50], 10**6),  # out of order inside the one chunk
+    ([10, 40, 20, 50, 30, 60], 120),   # chunks that overlap in log time
+], ids=['in-order', 'unordered-chunk', 'overlapping-chunks'])
+def test_messages_come_in_log_time_order_as_the_mcap_library_reads_them(
+        tmp_path, log_times, chunk_size):
+    topics = ['/a', '/b'] * 3
+    path = _mcap(tmp_path / 'order.mcap', list(zip(topics, log_times)), chunk_size=chunk_size)
+    with BagReader(path) as bag:
+        assert [(m.topic, m.data, m.log_time_ns) for m in bag.messages()] \
+            == _mcap_library_order(path)
+        assert [(m.topic, m.data, m.log_time_ns) for m in bag.messages(topics=['/b'])] \
+            == _mcap_library_order(path, topics=['/b'])
+        assert [m.log_time_ns for m in bag.messages()] == sorted(log_times)
+
+
+def test_a_damaged_chunk_is_a_one_line_bag_error(tmp_path):
+    path = _mcap(tmp_path / 'damaged.mcap', [('/a', 10), ('/a', 20)], chunk_size=10**6)
+    with BagReader(path) as bag:
+        chunk = bag._storages[0]._chunk_indexes[0].chunk_start_offset
+    data = bytearray(path.read_bytes())
+    data[chunk + 50:chunk + 58] = (2**40).to_bytes(8, 'little')  # first record's length
+    path.write_bytes(bytes(data))
+    with BagReader(path) as bag, pytest.raises(BagError, match=r'damaged chunk: [^\n]+$'):
+        list(bag.messages())

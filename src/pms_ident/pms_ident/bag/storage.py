@@ -1,11 +1,14 @@
 """Storage files of a bag: MCAP (plain, zstd-compressed, or truncated) and sqlite3.
 
-An MCAP file with a summary is read through :class:`mcap.reader.SeekingReader` (chunk
-indexes, log-time order). A file without a usable summary -- the writer was killed, or the
-file was cut -- is scanned record by record from the start with
-:class:`mcap.stream_reader.StreamReader` over a stream that refuses short reads, so the scan
-stops at the first incomplete record: every message of every complete chunk is kept, the
-incomplete tail is dropped. Those messages are held in memory and sorted by log time.
+An MCAP file with a summary is read chunk by chunk from its chunk indexes, each chunk's
+Message records sliced out with :mod:`struct` (the payloads as bytes, nothing decoded), when
+the chunks follow each other in log time (every recorder writes them so); chunks that
+overlap in log time are merged by :class:`mcap.reader.SeekingReader` (log-time order). A
+file without a usable summary -- the writer was killed, or the file was cut -- is scanned
+record by record from the start with :class:`mcap.stream_reader.StreamReader` over a stream
+that refuses short reads, so the scan stops at the first incomplete record: every message
+of every complete chunk is kept, the incomplete tail is dropped. Those messages are held in
+memory and sorted by log time.
 
 sqlite3 bags are read with :class:`rosbags.rosbag2.Reader`; Jazzy's sqlite3 storage keeps
 only the receive time, which is returned as the publish time too.
@@ -110,6 +113,8 @@ class McapStorage:
         """Yield the messages of the selected topics (all if None) in log-time order."""
         if self._messages is not None:
             return (m for m in self._messages if topics is None or m.topic in topics)
+        if self._chunks_in_order:
+            return self._chunked_messages(topics)
         return self._indexed_messages(None if topics is None else list(topics))
 
     def close(self) -> None:
@@ -134,6 +139,9 @@ class McapStorage:
             self.complete = True
             self._chunk_indexes = sorted(summary.chunk_indexes,
                                          key=operator.attrgetter('chunk_start_offset'))
+            self._chunks_in_order = all(
+                before.message_end_time <= after.message_start_time
+                for before, after in zip(self._chunk_indexes, self._chunk_indexes[1:]))
             self.rosbag2_metadata = self._read_rosbag2_metadata()
             self.span = Span(stats.message_count, stats.message_start_time,
                              stats.message_end_time)
@@ -195,6 +203,18 @@ class McapStorage:
         if compression:
             raise BagError(f'{self.path}: unknown chunk compression {compression!r}')
         return records
+
+    def _chunked_messages(self, topics: Collection[str] | None) -> Iterator[BagMessage]:
+        """Yield the messages chunk by chunk (the chunks follow each other in log time)."""
+        channels = {channel: topic for topic, channel in self._channel_ids.items()
+                    if topics is None or topic in topics}
+        try:
+            for index in self._chunk_indexes:
+                if channels.keys() & index.message_index_offsets.keys() \
+                        or not index.message_index_offsets:
+                    yield from _chunk_messages(self._chunk_records(index), channels)
+        except _MCAP_ERRORS as exc:
+            raise BagError(f'{self.path}: damaged chunk: {_one_line(exc)}') from None
 
     def _indexed_messages(self, topics: list[str] | None) -> Iterator[BagMessage]:
         try:
@@ -313,6 +333,38 @@ class _StrictStream:
 
 
 _MESSAGE_OPCODE = 0x05
+# opcode, record length
+_RECORD_HEAD = struct.Struct('<BQ')
+# a Message record's channel id, sequence, log time, publish time (then the payload)
+_MESSAGE_FIELDS = struct.Struct('<HIQQ')
+
+
+def _chunk_messages(records: bytes, channels: dict[int, str]) -> list[BagMessage]:
+    """Return the messages of ``channels`` (id to topic) in a chunk's records, by log time.
+
+    Each payload is a slice of ``records`` (one bytes object per message, nothing parsed);
+    a chunk whose messages are out of log-time order is sorted (stably, as MCAP's
+    log-time order keeps file order for equal times).
+    """
+    messages = []
+    head, fields = _RECORD_HEAD.unpack_from, _MESSAGE_FIELDS.unpack_from
+    position, total = 0, len(records)
+    while position < total:
+        opcode, length = head(records, position)
+        start = position + 9
+        position = start + length
+        if opcode == _MESSAGE_OPCODE:
+            channel, _sequence, log_time, publish_time = fields(records, start)
+            topic = channels.get(channel)
+            if topic is not None:
+                messages.append(BagMessage(topic, records[start + _MESSAGE_FIELDS.size:position],
+                                           log_time, publish_time))
+    if position != total:
+        raise McapError(f'a record runs {position - total} bytes past the end of its chunk')
+    times = [message.log_time_ns for message in messages]
+    if any(later < earlier for earlier, later in zip(times, times[1:])):
+        messages.sort(key=operator.attrgetter('log_time_ns'))
+    return messages
 
 
 def _message_records(records: bytes, channel: int) -> tuple[np.ndarray, np.ndarray]:
