@@ -115,6 +115,11 @@ class PlayerNode(Node):
             topics = self._selected(values['topics'] or ())
             publishers = {topic.name: self._publisher(topic) for topic in topics}
             self._topic_pubs = {name: pub for name, pub in publishers.items() if pub}
+            # the rcl publisher's own publish_raw: Publisher.publish(bytes) adds a use guard
+            # and two isinstance checks, as long again as the raw publish (~1.3 us of 2.5 us
+            # per message); on_exit stops this thread before the node is destroyed
+            self._publish_raw = {name: pub.handle.publish_raw
+                                 for name, pub in self._topic_pubs.items()}
             if not self._topic_pubs:
                 raise StartupError(f'{values["bag"]}: none of its topics can be played')
             count = sum(t.message_count for t in topics if t.name in self._topic_pubs)
@@ -195,7 +200,7 @@ class PlayerNode(Node):
     # ---- Sink of the playback ----------------------------------------------------------
     def publish(self, message: BagMessage) -> None:
         """Publish one message of the bag as recorded."""
-        self._topic_pubs[message.topic].publish(message.data)
+        self._publish_raw[message.topic](message.data)
 
     def publish_clock(self, bag_ns: int) -> None:
         """Publish the bag time [ns since the epoch] on /clock."""
