@@ -13,7 +13,8 @@ just before each message with that message's log time.
 
 The bag is read ahead by another thread (:func:`read_ahead`, handing messages over in
 batches), so parsing a chunk does not hold the schedule up; a message is waited for by a
-sleep to just before its instant and a short spin (:meth:`MonotonicTimeline.wait`).
+sleep to just before its instant, on a fine timer slack, and a spin as short as the recent
+wake-ups allow (:meth:`MonotonicTimeline.wait`, :class:`WakeMargin`).
 ``pms_ident player`` runs :meth:`Playback.run` in its own thread and calls
 :meth:`~Playback.pause`, :meth:`~Playback.resume` and :meth:`~Playback.set_rate` from its
 service and parameter callbacks.
@@ -21,9 +22,11 @@ service and parameter callbacks.
 
 from __future__ import annotations
 
+import ctypes
 import dataclasses
 import math
 import queue
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterable, Iterator
@@ -31,15 +34,19 @@ from typing import Protocol, TypeVar
 
 from pms_ident.bag import BagMessage
 
-__all__ = ['MAX_RATE', 'MAX_CLOCK_RATE_HZ', 'SPIN_NS', 'PlaybackOptions', 'check_rate',
-           'PlaybackClock', 'read_ahead', 'Sink', 'Timeline', 'MonotonicTimeline', 'Playback']
+__all__ = ['MAX_RATE', 'MAX_CLOCK_RATE_HZ', 'SPIN_NS', 'TIMER_SLACK_NS', 'PlaybackOptions',
+           'check_rate', 'PlaybackClock', 'read_ahead', 'Sink', 'Timeline', 'WakeMargin',
+           'MonotonicTimeline', 'Playback']
 
 #: Highest playback rate accepted [1].
 MAX_RATE = 1000.0
 #: Highest /clock publication rate accepted [Hz].
 MAX_CLOCK_RATE_HZ = 10_000.0
-#: The last part of a wait to a deadline that is spun, not slept [ns].
-SPIN_NS = 50_000
+#: The most of a wait to a deadline that is spun, not slept [ns] (see :class:`WakeMargin`).
+SPIN_NS = 20_000
+#: Timer slack of the thread that waits for the deadlines [ns] (Linux's default: 50 us).
+TIMER_SLACK_NS = 1_000
+_PR_SET_TIMERSLACK = 29
 # How often a read-ahead thread blocked on a full buffer checks that it is still wanted [s].
 _READ_AHEAD_POLL = 0.1
 
@@ -279,8 +286,56 @@ class Timeline(Protocol):
         """Wait on ``condition`` (held by the caller) for a notification or the timeout."""
 
 
+class WakeMargin:
+    """How long before a deadline a timed sleep ends: a running quantile of its lateness.
+
+    A thread's timed wake-up is late by its timer slack and by the time it waits for a CPU
+    and the GIL: a few tens of us on an idle machine, milliseconds under load. The margin
+    follows the ``quantile`` of the lateness of recent wake-ups (a stochastic quantile
+    estimate: up by ``quantile / (1 - quantile)`` steps after a wake-up later than it, down
+    one step after one within it), bounded to [0, ``limit_ns``], so a wait spins about as
+    long as the wake-ups need and no longer.
+
+    Parameters
+    ----------
+    quantile : float
+        Share of wake-ups that are to come before their deadline [1], in (0, 1).
+    step_ns : int
+        Down-step of the estimate [ns].
+    limit_ns : int
+        Largest margin [ns]: the most a wait spins.
+
+    Examples
+    --------
+    >>> margin = WakeMargin(quantile=0.75, step_ns=1_000, limit_ns=50_000)
+    >>> margin.update(10_000), margin.update(0)
+    (3000, 2000)
+    """
+
+    def __init__(self, *, quantile: float = 0.9, step_ns: int = 1_000,
+                 limit_ns: int = SPIN_NS) -> None:
+        if not 0.0 < quantile < 1.0:
+            raise ValueError(f'quantile must be in (0, 1), got {quantile}')
+        self.margin_ns = 0
+        self._down = step_ns
+        self._up = round(step_ns * quantile / (1.0 - quantile))
+        self._limit = limit_ns
+
+    def update(self, late_ns: int) -> int:
+        """Take the lateness [ns] of one timed wake-up; return the new margin [ns]."""
+        if late_ns > self.margin_ns:
+            self.margin_ns = min(self._limit, self.margin_ns + self._up)
+        else:
+            self.margin_ns = max(0, self.margin_ns - self._down)
+        return self.margin_ns
+
+
 class MonotonicTimeline:
-    """The real :class:`Timeline`: ``time.monotonic_ns`` and ``Condition.wait``."""
+    """The real :class:`Timeline`: ``time.monotonic_ns``, ``Condition.wait`` and a spin."""
+
+    def __init__(self) -> None:
+        self.margin = WakeMargin()
+        self._fine_slack_thread: int | None = None
 
     def now_ns(self) -> int:
         """Return ``time.monotonic_ns()``."""
@@ -289,24 +344,38 @@ class MonotonicTimeline:
     def wait(self, condition: threading.Condition, timeout_ns: int | None) -> None:
         """Wait on ``condition`` for at most ``timeout_ns`` [ns] (forever if None).
 
-        A timed wait sleeps on the condition until ``SPIN_NS`` before the deadline (a
-        thread's timed wake-up is late by up to Linux's 50 us timer slack, and more under
-        load), then spins the rest with the condition released and the GIL offered to the
-        other threads at every turn; the caller re-checks its state (stop, pause, rate)
-        after either.
+        A timed wait sleeps on the condition until :attr:`margin` before the deadline, on
+        a timer slack of ``TIMER_SLACK_NS`` (Linux's default 50 us is the error of a plain
+        timed sleep), then spins the rest on ``time.monotonic_ns`` with the condition
+        released but the GIL kept (handing the GIL over at every turn would let a thread
+        parsing a chunk keep it for a switch interval past the deadline); the caller
+        re-checks its state (stop, pause, rate) after either.
         """
+        if self._fine_slack_thread != threading.get_ident():  # the slack is per thread
+            self._fine_slack_thread = threading.get_ident()
+            _set_timer_slack(TIMER_SLACK_NS)
         if timeout_ns is None:
             condition.wait()
-        elif timeout_ns > SPIN_NS:
-            condition.wait((timeout_ns - SPIN_NS) * 1e-9)
-        else:
-            deadline = time.monotonic_ns() + timeout_ns
-            condition.release()
-            try:
-                while time.monotonic_ns() < deadline:
-                    time.sleep(0)
-            finally:
-                condition.acquire()
+            return
+        sleep_ns = timeout_ns - self.margin.margin_ns
+        if sleep_ns > 0:
+            wake_ns = time.monotonic_ns() + sleep_ns
+            if not condition.wait(sleep_ns * 1e-9):  # timed out, not notified
+                self.margin.update(time.monotonic_ns() - wake_ns)
+            return
+        deadline = time.monotonic_ns() + timeout_ns
+        condition.release()
+        try:
+            while time.monotonic_ns() < deadline:
+                pass
+        finally:
+            condition.acquire()
+
+
+def _set_timer_slack(slack_ns: int) -> None:
+    """Set the calling thread's timer slack [ns] where the system has one (Linux)."""
+    if sys.platform.startswith('linux'):
+        ctypes.CDLL(None).prctl(_PR_SET_TIMERSLACK, slack_ns, 0, 0, 0)
 
 
 class Playback:
@@ -347,7 +416,10 @@ class Playback:
         self._sink = sink
         self._options = options
         self._timeline = timeline or MonotonicTimeline()
-        self._condition = threading.Condition()
+        # re-entrant (toggle_paused calls _set_paused); taken bare on the per-message path,
+        # as Condition.__enter__ is Python code
+        self._lock = threading.RLock()
+        self._condition = threading.Condition(self._lock)
         self._stopped = False
         # anchored again when run() starts
         self._clock = PlaybackClock(start_ns=self._start_ns, now_ns=self._timeline.now_ns(),
@@ -451,7 +523,7 @@ class Playback:
 
     def _wait_until(self, bag_ns: int) -> bool:
         """Wait until the bag time reaches ``bag_ns``, ticking the clock; False if stopped."""
-        with self._condition:
+        with self._lock:
             while not self._stopped:
                 now = self._timeline.now_ns()
                 if self._clock_period_ns and now >= self._next_tick_ns:

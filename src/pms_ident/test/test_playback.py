@@ -1,11 +1,19 @@
-"""Playback timing (pms_ident.playback) on a simulated monotonic clock: no ROS, no sleeps."""
+"""Playback timing (pms_ident.playback) on a simulated monotonic clock: no ROS, no sleeps.
 
+The last tests are of the real timeline's wait (its margin, spin and timer slack).
+"""
+
+import ctypes
+import sys
 import threading
+import time
 
+import numpy as np
 import pytest
 
 from pms_ident.bag import BagMessage
-from pms_ident.playback import Playback, PlaybackClock, PlaybackOptions, read_ahead
+from pms_ident.playback import (SPIN_NS, TIMER_SLACK_NS, MonotonicTimeline, Playback,
+                                PlaybackClock, PlaybackOptions, WakeMargin, read_ahead)
 
 MS = 1_000_000  # [ns]
 # First log time of the simulated bag [ns since the epoch].
@@ -301,3 +309,50 @@ def test_playback_reads_through_a_read_ahead_and_closes_it_when_stopped():
     assert playback.run() is False
     assert [m for _, m in sink.messages] == messages[:2]
     assert closed.wait(timeout=10.0)
+
+
+US = 1_000  # [ns]
+
+
+def test_wake_margin_follows_the_quantile_of_the_lateness():
+    # exponential lateness, mean 10 us: its 0.9 quantile is 10 us * ln 10 = 23 us
+    lateness = np.random.default_rng(18).exponential(10 * US, size=40_000)
+    margin = WakeMargin(quantile=0.9, step_ns=US, limit_ns=100 * US)
+    track = [margin.update(round(late)) for late in lateness]
+    # within one up-step (9 us) of the quantile, on average over the second half
+    assert np.mean(track[20_000:]) == pytest.approx(10 * US * np.log(10), abs=9 * US)
+
+
+def test_wake_margin_stays_within_zero_and_its_limit():
+    margin = WakeMargin(quantile=0.9, step_ns=US, limit_ns=20 * US)
+    assert max(margin.update(5 * MS) for _ in range(100)) == 20 * US  # a loaded machine
+    assert min(margin.update(0) for _ in range(100)) == 0
+    with pytest.raises(ValueError, match='quantile'):
+        WakeMargin(quantile=1.0)
+
+
+def test_a_wait_within_the_margin_spins_to_its_deadline():
+    timeline = MonotonicTimeline()
+    timeline.margin.margin_ns = SPIN_NS
+    condition = threading.Condition()
+    with condition:
+        timeline.wait(condition, 1)  # sets the timer slack (a first call takes ~0.1 ms)
+        start = time.monotonic_ns()
+        timeline.wait(condition, SPIN_NS // 2)
+        assert time.monotonic_ns() - start >= SPIN_NS // 2
+
+
+@pytest.mark.skipif(not sys.platform.startswith('linux'), reason='timer slack is Linux')
+def test_the_waiting_thread_gets_a_fine_timer_slack():
+    slack = []
+
+    def wait():
+        condition = threading.Condition()
+        with condition:
+            MonotonicTimeline().wait(condition, 1_000)
+        slack.append(ctypes.CDLL(None).prctl(30, 0, 0, 0, 0))  # PR_GET_TIMERSLACK
+
+    thread = threading.Thread(target=wait)
+    thread.start()
+    thread.join()
+    assert slack == [TIMER_SLACK_NS]
