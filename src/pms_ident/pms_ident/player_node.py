@@ -134,6 +134,7 @@ class PlayerNode(Node):
             loop=values['loop'], clock_rate_hz=values['clock'],
             clock_per_message=values['clock_per_message'], start_paused=values['start_paused'])
         self._clock_pub = None
+        self._clock = Clock()  # one message, its stamp set in place for every publication
         if options.clock_rate_hz or options.clock_per_message:
             self._clock_pub = self.create_publisher(Clock, '/clock', interface.CLOCK_QOS)
             if '/clock' in self._topic_pubs:
@@ -204,7 +205,8 @@ class PlayerNode(Node):
 
     def publish_clock(self, bag_ns: int) -> None:
         """Publish the bag time [ns since the epoch] on /clock."""
-        self._clock_pub.publish(Clock(clock=interface.time_message(bag_ns)))
+        interface.set_time(self._clock.clock, bag_ns)
+        self._clock_pub.publish(self._clock)
 
     # ---- playback thread ---------------------------------------------------------------
     def _play(self) -> None:
