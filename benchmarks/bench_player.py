@@ -43,9 +43,11 @@ Figures of the last run (2-core VM shared with two other engineers' loads, load 
               after      2    132      0.86         52538
 
 after / before: p99 1.23 / 1.35 / 0.18, CPU 0.80 / 0.88 / 0.93, msg/s at the ceiling 1.67.
-The p99s at rates 1 and 10 are those of the machine's load (a message held up by a
-millisecond of preemption), not of the player: a second interleaved run at rate 1
-(4 runs each) gave after / first p50 62 / 107 us, p99 1169 / 1988 us, CPU 0.16 / 0.18.
+A second run ten minutes later: after / before p99 1.49 / 0.53 / 0.72, CPU 0.72 / 0.95 /
+0.74; after p50 30 / 27 us at rates 1 / 10 (before 55 / 76); ceiling 29.5 k msg/s (before
+32.1 k, every variant held back by the machine, the player at 0.51 cores). The p99s at
+rates 1 and 10 and the ceiling are those of the machine's load (a message held up by a
+millisecond of preemption), not of the player.
 
 Run: ``.venv/bin/python benchmarks/bench_player.py`` after ``make setup``.
 """
