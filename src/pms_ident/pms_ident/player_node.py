@@ -115,6 +115,11 @@ class PlayerNode(Node):
             topics = self._selected(values['topics'] or ())
             publishers = {topic.name: self._publisher(topic) for topic in topics}
             self._topic_pubs = {name: pub for name, pub in publishers.items() if pub}
+            # the rcl publisher's own publish_raw: Publisher.publish(bytes) adds a use guard
+            # and two isinstance checks, as long again as the raw publish (~1.3 us of 2.5 us
+            # per message); on_exit stops this thread before the node is destroyed
+            self._publish_raw = {name: pub.handle.publish_raw
+                                 for name, pub in self._topic_pubs.items()}
             if not self._topic_pubs:
                 raise StartupError(f'{values["bag"]}: none of its topics can be played')
             count = sum(t.message_count for t in topics if t.name in self._topic_pubs)
@@ -129,6 +134,7 @@ class PlayerNode(Node):
             loop=values['loop'], clock_rate_hz=values['clock'],
             clock_per_message=values['clock_per_message'], start_paused=values['start_paused'])
         self._clock_pub = None
+        self._clock = Clock()  # one message, its stamp set in place for every publication
         if options.clock_rate_hz or options.clock_per_message:
             self._clock_pub = self.create_publisher(Clock, '/clock', interface.CLOCK_QOS)
             if '/clock' in self._topic_pubs:
@@ -195,11 +201,12 @@ class PlayerNode(Node):
     # ---- Sink of the playback ----------------------------------------------------------
     def publish(self, message: BagMessage) -> None:
         """Publish one message of the bag as recorded."""
-        self._topic_pubs[message.topic].publish(message.data)
+        self._publish_raw[message.topic](message.data)
 
     def publish_clock(self, bag_ns: int) -> None:
         """Publish the bag time [ns since the epoch] on /clock."""
-        self._clock_pub.publish(Clock(clock=interface.time_message(bag_ns)))
+        interface.set_time(self._clock.clock, bag_ns)
+        self._clock_pub.publish(self._clock)
 
     # ---- playback thread ---------------------------------------------------------------
     def _play(self) -> None:
