@@ -96,10 +96,11 @@ Parameter files written by ``ros2 run pms_controllers design`` (``/**:`` keys) l
 
 ``~/state``
 -----------
-std_msgs/msg/Float64MultiArray, one per sample, reliable (``interface.SAMPLE_QOS``, so a
-recorder gets every sample). ``layout.dim[0]`` has ``size`` = ``stride`` =
-``len(STATE_FIELDS)`` and ``label`` = the field names joined by commas; ``data[k]`` is
-``STATE_FIELDS[k]``::
+std_msgs/msg/Float64MultiArray, one per sample while someone subscribes (nobody reads it in
+a lab run, and building it is a share of the controller's time per sample), reliable
+(``interface.SAMPLE_QOS``, so a recorder gets every sample). ``layout.dim[0]`` has
+``size`` = ``stride`` = ``len(STATE_FIELDS)`` and ``label`` = the field names joined by
+commas; ``data[k]`` is ``STATE_FIELDS[k]``::
 
     0 stamp [s]          sample instant (the message has no header: lockstep time is
                          sample time, unrelated to the receive time)
@@ -405,8 +406,9 @@ class ControllerNode(Node):
             self._command.data = 0.0
             self._command_pub.publish(self._command)
             self._zero_pending = False
-        self._state.data = _state_values(stamp, self._pid.state, self._refused)
-        self._state_pub.publish(self._state)
+        if self._state_pub.get_subscription_count():
+            self._state.data = _state_values(stamp, self._pid.state, self._refused)
+            self._state_pub.publish(self._state)
 
     def _interval(self, stamp_ns: int, stamp: float) -> Optional[float]:
         """Return dt [s] since the last answered sample, or None to refuse this one."""

@@ -2,8 +2,8 @@
 
 Publishes one ``joint_states`` message per sample (position rad, velocity rad/s, effort =
 the DAC voltage V held over the interval that ended at the sample), ``/diagnostics`` at
-1 Hz and, in lockstep, ``/clock``; takes ``voltage_command`` [V]. Services ``~/enable``
-(std_srvs/SetBool) and ``~/reset`` (std_srvs/Trigger).
+1 Hz and, in lockstep, ``/clock`` (while someone subscribes it); takes ``voltage_command``
+[V]. Services ``~/enable`` (std_srvs/SetBool) and ``~/reset`` (std_srvs/Trigger).
 
 Time modes
 ----------
@@ -567,8 +567,9 @@ class DriverNode(Node):
         # one message of each kind, refilled per sample (publishing serialises at once)
         if self._lockstep:
             self._published_at = time.monotonic()
-            interface.set_time(self._clock_message.clock, self._time_ns)
-            self._clock_pub.publish(self._clock_message)
+            if self._clock_pub.get_subscription_count():  # nodes with use_sim_time
+                interface.set_time(self._clock_message.clock, self._time_ns)
+                self._clock_pub.publish(self._clock_message)
         self._sample_pub.publish(interface.joint_state_message(
             sample, stamp_ns=self._time_ns, message=self._sample_message))
         self._published += 1
