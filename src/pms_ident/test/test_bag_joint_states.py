@@ -7,7 +7,7 @@ import pytest
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
-from pms_ident.bag import joint_states
+from pms_ident.bag import BagWriter, joint_states, make_qos_profile
 from pms_ident.bag.decode import decode
 from pms_ident.bag.joint_states import (
     JOINT_STATE_TYPE, decode_joint_states, read_joint_states,
@@ -50,6 +50,29 @@ def test_driver_recording_decodes_vectorised_and_exactly(tmp_path, no_fallback):
         assert np.array_equal(getattr(decoded, name), getattr(states, name)), name
     assert decoded.joint == 'pms_motor'
     assert decoded.stamp == pytest.approx(states.stamp_ns * 1e-9, rel=0, abs=1e-6)
+
+
+def test_chunks_shared_with_another_topic_decode_vectorised_and_exactly(tmp_path, no_fallback):
+    # A String between joint_states messages: their records are not back to back in a chunk.
+    states = synthetic_joint_states(samples=3000)
+    with BagWriter(tmp_path / 'mixed', chunk_size=16384) as bag:
+        for topic, type_name in (('/joint_states', JOINT_STATE_TYPE),
+                                 ('/notes', 'std_msgs/msg/String')):
+            bag.add_topic(topic, type_name, offered_qos_profiles=[make_qos_profile()])
+        for k in range(len(states)):
+            stamp, log_time = int(states.stamp_ns[k]), int(states.log_time_ns[k])
+            bag.write('/joint_states', joint_state_cdr(
+                stamp_ns=stamp, position=states.position[k], velocity=states.velocity[k],
+                effort=states.effort[k]), log_time_ns=log_time, publish_time_ns=stamp)
+            if k % 7 == 3:
+                note = STORE.types['std_msgs/msg/String'](data='x' * (k % 5))
+                bag.write('/notes', bytes(STORE.serialize_cdr(note, 'std_msgs/msg/String')),
+                          log_time_ns=log_time, publish_time_ns=stamp)
+    with BagReader(tmp_path / 'mixed') as bag:
+        assert bag.payload_table('/joint_states') is not None  # read in bulk
+        decoded = read_joint_states(bag)
+    for name in FIELDS:
+        assert np.array_equal(getattr(decoded, name), getattr(states, name)), name
 
 
 def test_vectorised_and_per_message_decoding_agree(tmp_path):

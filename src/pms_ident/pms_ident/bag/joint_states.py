@@ -171,16 +171,21 @@ def decode_joint_states(messages: Sequence[BagMessage], *,
 def _same_structure(rows: np.ndarray, layout: _Layout) -> bool:
     """Return whether every payload row has the structural bytes of the first.
 
-    Each run of consecutive structural bytes is one opaque (void) field of a view of
-    ``rows``, compared whole: no copy of the payloads, one comparison per run and row.
+    Each run of consecutive structural bytes is cut into unsigned integer fields of 8, 4,
+    2 and 1 bytes of a view of ``rows``, compared as integers: no copy of the payloads.
     """
     edges = np.flatnonzero(np.diff(np.concatenate(([0], layout.structural.view(np.int8),
                                                    [0]))))
-    runs = list(zip(edges[::2].tolist(), edges[1::2].tolist()))
+    pieces = []  # (offset, bytes)
+    for start, stop in zip(edges[::2].tolist(), edges[1::2].tolist()):
+        while start < stop:
+            width = next(width for width in (8, 4, 2, 1) if width <= stop - start)
+            pieces.append((start, width))
+            start += width
     view = rows.view(np.dtype({
-        'names': [f'run{index}' for index in range(len(runs))],
-        'formats': [f'V{stop - start}' for start, stop in runs],
-        'offsets': [start for start, _ in runs], 'itemsize': layout.size}))[:, 0]
+        'names': [f'piece{index}' for index in range(len(pieces))],
+        'formats': [f'<u{width}' for _, width in pieces],
+        'offsets': [start for start, _ in pieces], 'itemsize': layout.size}))[:, 0]
     return all(bool((view[name] == view[name][0]).all()) for name in view.dtype.names)
 
 

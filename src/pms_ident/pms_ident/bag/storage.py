@@ -166,10 +166,16 @@ class McapStorage:
                     size = int(lengths[0])
                 if (lengths != size).any():
                     return None
+                # each record: opcode, length, channel, sequence, log time, publish time,
+                # payload; records back to back are a strided view, others are gathered
                 data = np.frombuffer(records, dtype=np.uint8)
-                header = offsets[:, None] + np.arange(9, 31)  # channel, sequence, times
-                times.append(data[header[:, 6:14]].copy().view('<u8').ravel())
-                rows.append(data[offsets[:, None] + np.arange(31, 9 + size)])
+                stride = 9 + size
+                if offsets[-1] - offsets[0] == stride * (offsets.size - 1):
+                    block = data[offsets[0]:offsets[-1] + stride].reshape(-1, stride)
+                else:
+                    block = data[offsets[:, None] + np.arange(stride)]
+                times.append(block[:, 15:23].copy().view('<u8').ravel())
+                rows.append(block[:, 31:])
         except _MCAP_ERRORS as exc:
             raise BagError(f'{self.path}: damaged chunk: {_one_line(exc)}') from None
         if size is None:
@@ -330,12 +336,11 @@ def _message_records(records: bytes, channel: int) -> tuple[np.ndarray, np.ndarr
         length = struct.unpack_from('<Q', records, first + 1)[0]
         stride = 9 + length
         if (total - first) % stride == 0:
-            offsets = np.arange(first, total, stride)
-            lengths = data[offsets[:, None] + np.arange(1, 9)].copy().view('<u8').ravel()
-            channels = data[offsets[:, None] + np.arange(9, 11)].copy().view('<u2').ravel()
-            if ((data[offsets] == _MESSAGE_OPCODE).all() and (lengths == length).all()
-                    and (channels == channel).all()):
-                return offsets, lengths
+            block = data[first:].reshape(-1, stride)
+            lengths = block[:, 1:9].copy().view('<u8').ravel()
+            if ((block[:, 0] == _MESSAGE_OPCODE).all() and (lengths == length).all()
+                    and (block[:, 9:11].copy().view('<u2') == channel).all()):
+                return np.arange(first, total, stride), lengths
     offsets, lengths, position = [], [], 0
     while position < total:
         length = struct.unpack_from('<Q', records, position + 1)[0]
