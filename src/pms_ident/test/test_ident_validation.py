@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from pms_ident.identification import (
-    IdentificationError, nrmse_fit, simulate_first_order, validate_model)
+    IdentificationError, nrmse_fit, simulate_first_order, validate_model, validation)
 from pms_sim.first_order import FirstOrderModel
 
 K, TAU = 168.29, 0.01017  # rad/s per V, s: SPEC §1 first-order approximation
@@ -38,6 +38,19 @@ def test_uneven_sample_times_and_initial_state():
     expected = _loop(t, u, K, TAU, initial=30.0)
     assert simulate_first_order(t=t, u=u, k=K, tau=TAU, initial=30.0) == pytest.approx(
         expected, abs=1e-9)
+
+
+@pytest.mark.parametrize('delay', [0.0, DT, 3 * DT, 2.4 * DT, 0.3 * DT, 0.5, 10.0],
+                         ids=['none', 'one-sample', 'whole-samples', 'fractional', 'sub-sample',
+                              'long', 'beyond-record'])
+@pytest.mark.parametrize('uneven', [False, True], ids=['even', 'uneven'])
+def test_delayed_sample_interval_is_the_searched_one(delay, uneven):
+    # the interval (t[j-1], t[j]] holding t - delay, found from a guessed lag
+    rng = np.random.default_rng(4)
+    t = (np.cumsum(rng.uniform(0.2 * DT, 1.8 * DT, 5000)) if uneven
+         else 1.8e9 + DT * np.arange(5000))  # epoch-like stamps: rounded intervals
+    assert np.array_equal(validation._interval_index(t, t - delay),
+                          np.searchsorted(t, t - delay, side='left'))
 
 
 @pytest.mark.parametrize('delay', [0.0, 3 * DT, 2.4 * DT, 0.3 * DT],

@@ -7,8 +7,8 @@ actual sample interval with the exact zero-order-hold solution
     x(t[k]) = a_k x(t[k-1]) + (1 - a_k) k u[k],   a_k = exp(-(t[k] - t[k-1]) / tau),
 
 and the dead time is honoured exactly by evaluating that piecewise-exponential solution at
-t - delay. The recurrence is solved with a vectorised doubling scan (log2 N array passes),
-so a one-hour 1 kHz recording takes well under a second.
+t - delay. The recurrence runs in compiled code (LAPACK's ``?gtsv``, see
+:func:`first_order_scan`), so a one-hour 1 kHz recording takes a fraction of a second.
 
 The fit figure is MATLAB ``compare``'s normalised root-mean-square error fit::
 
@@ -20,6 +20,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+from scipy.linalg.lapack import dgtsv as _gtsv
 
 from pms_ident.identification.errors import IdentificationError
 from pms_ident.identification.segmentation import check_recording
@@ -27,10 +28,6 @@ from pms_sim.first_order import FirstOrderModel
 
 __all__ = ['ValidationResult', 'first_order_scan', 'simulate_first_order', 'nrmse_fit',
            'validate_model']
-
-#: A product of decay factors below this no longer changes a double's sum.
-_NEGLIGIBLE = 2.0 ** -60
-
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class ValidationResult:
@@ -72,10 +69,11 @@ class ValidationResult:
 def first_order_scan(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Solve x[i] = a[i] x[i-1] + b[i] (x[-1] = 0) and the products P[i] = a[0] ... a[i].
 
-    A vectorised doubling scan: pass j composes each element with the one 2^j before it,
-    so log2 N array passes solve it; it stops early once every product of 2^j factors
-    is below 2^-60 (older terms no longer change a double), so a record many time
-    constants long takes about log2(60 tau / dt) passes.
+    The recurrence runs in compiled code, one pass: it is the lower-bidiagonal system
+    x[i] - a[i] x[i-1] = b[i], which LAPACK's tridiagonal solver ``?gtsv`` (zero upper
+    diagonal) solves by forward elimination without a row interchange while
+    ``|a[i]| <= 1`` -- exactly the recurrence, in its order. The products are
+    ``exp(cumsum(log a))`` (a running product would crawl through subnormal numbers).
 
     Parameters
     ----------
@@ -88,35 +86,37 @@ def first_order_scan(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarr
     -------
     x, products : numpy.ndarray
         The solution and the prefix products of ``a``.
+
+    Examples
+    --------
+    >>> x, products = first_order_scan(np.array([0.5, 0.5, 0.5]), np.array([1.0, 1.0, 1.0]))
+    >>> x.tolist(), products.round(12).tolist()
+    ([1.0, 1.5, 1.75], [0.5, 0.25, 0.125])
     """
+    a = np.asarray(a, dtype=float)
     x = np.array(b, dtype=float)
-    free = np.array(a, dtype=float)
-    shift = 1
-    while shift < x.size:
-        x[shift:] += free[shift:] * x[:-shift]
-        free[shift:] *= free[:-shift]
-        if free[shift:].max(initial=0.0) < _NEGLIGIBLE:
-            # products over 2^j samples are negligible: later passes change nothing, but
-            # the products still need their full length for the free response
-            free = np.exp(np.cumsum(np.log(np.maximum(a, 1e-300))))
-            break
-        shift *= 2
-    return x, free
+    if x.size > 1:  # info (a zero pivot) cannot be set: the diagonal stays 1
+        x = _gtsv(-a[1:], np.ones(x.size), np.zeros(x.size - 1), x, overwrite_b=True)[3]
+    return x, np.exp(np.cumsum(np.log(np.maximum(a, 1e-300))))
 
 
 def _responses(t: np.ndarray, u: np.ndarray, *, k: float, tau: float,
                delay: float) -> tuple[np.ndarray, np.ndarray]:
     """Return the forced response (zero initial state) and the free response to a unit one."""
-    a = np.exp(-np.diff(t) / tau)
+    a = np.empty(t.size)
+    a[0] = 1.0
+    np.exp(np.diff(t) / -tau, out=a[1:])
+    b = np.empty(t.size)
+    b[0] = 0.0
+    np.multiply(np.subtract(1.0, a[1:], out=b[1:]) * k, u[1:], out=b[1:])
     # prefix compositions of x[i] = a[i] x[i-1] + b[i]: x[i] = free[i] x[0] + forced[i]
-    forced, free = first_order_scan(np.concatenate(([1.0], a)),
-                                    np.concatenate(([0.0], (1.0 - a) * k * u[1:])))
+    forced, free = first_order_scan(a, b)
     if delay == 0.0:
         return forced, free
     # the delayed output is the undelayed one at t - delay: find the sample interval
     # (t[j-1], t[j]] holding each t - delay and decay from t[j-1] with u[j] held
     shifted = t - delay
-    j = np.searchsorted(t, shifted, side='left')
+    j = _interval_index(t, shifted)
     before = j == 0
     j = np.maximum(j, 1)
     decay = np.exp(-(shifted - t[j - 1]) / tau)
@@ -125,6 +125,21 @@ def _responses(t: np.ndarray, u: np.ndarray, *, k: float, tau: float,
     delayed_forced[before] = 0.0
     delayed_free[before] = 1.0
     return delayed_forced, delayed_free
+
+
+def _interval_index(t: np.ndarray, shifted: np.ndarray) -> np.ndarray:
+    """Return ``numpy.searchsorted(t, shifted, side='left')`` for ``shifted = t - delay``.
+
+    With (nearly) even sampling the answer is the sample number minus one lag: that guess
+    is checked against its interval and only the misses are searched.
+    """
+    size = t.size
+    lag = size - 1 - int(np.searchsorted(t, shifted[-1], side='left'))
+    index = np.clip(np.arange(-lag, size - lag), 0, size)
+    bounds = np.concatenate(([-np.inf], t, [np.inf]))  # bounds[j] = t[j - 1]
+    missed = np.flatnonzero((bounds[index] >= shifted) | (shifted > bounds[index + 1]))
+    index[missed] = np.searchsorted(t, shifted[missed], side='left')
+    return index
 
 
 def simulate_first_order(*, t: np.ndarray, u: np.ndarray, k: float, tau: float,
