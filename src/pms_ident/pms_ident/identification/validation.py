@@ -29,6 +29,7 @@ from pms_sim.first_order import FirstOrderModel
 __all__ = ['ValidationResult', 'first_order_scan', 'simulate_first_order', 'nrmse_fit',
            'validate_model']
 
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class ValidationResult:
     """A model's simulated output next to the measured one.
