@@ -165,11 +165,25 @@ def test_input_without_excitation_is_refused(u, message):
     ({'u': np.r_[np.zeros(100), np.nan, np.ones(99)]}, 'u has 1 NaN or inf values'),
     ({'y': np.r_[np.zeros(199), np.inf]}, 'y has 1 NaN or inf values'),
     ({'t': DT * np.arange(5), 'u': np.ones(5), 'y': np.ones(5)}, 'too short: 5 samples'),
-], ids=['nan-input', 'inf-output', 'short'])
+    ({'t': np.r_[DT * np.arange(100), np.nan, DT * np.arange(101, 200)]},
+     't has 1 NaN or inf values, the first at sample 100'),
+    ({'t': np.r_[DT * np.arange(199), np.inf]}, 't has 1 NaN or inf values'),
+    ({'t': np.r_[-np.inf, DT * np.arange(1, 200)]}, 't has 1 NaN or inf values'),
+    ({'t': np.r_[DT * np.arange(100), DT * np.arange(99, 199)]},
+     'sample times must increase strictly; sample 100 '),
+], ids=['nan-input', 'inf-output', 'short', 'nan-time', 'inf-last-time', 'inf-first-time',
+        'repeated-time'])
 def test_bad_recordings_are_refused(change, message):
     recording = {'t': DT * np.arange(200), 'u': np.ones(200), 'y': np.ones(200), **change}
     with pytest.raises(IdentificationError, match=message):
         check_recording(**recording)
+
+
+def test_huge_finite_values_are_accepted():
+    # their sum overflows to inf: the fast check must fall back, not refuse
+    u = np.full(200, 1e308)
+    t, checked_u, checked_y = check_recording(t=DT * np.arange(200), u=u, y=-u)
+    assert checked_u is not None and np.array_equal(checked_y, -u)
 
 
 def test_an_hour_at_1khz_segments_and_identifies():

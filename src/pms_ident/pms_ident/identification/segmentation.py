@@ -83,13 +83,20 @@ def check_recording(*, t: np.ndarray, u: np.ndarray, y: np.ndarray | None = None
     if lengths['t'] < MIN_SAMPLES:
         raise IdentificationError(
             f'too short: {lengths["t"]} samples, identification needs at least {MIN_SAMPLES}')
+    times = checked['t']
+    # fast path, one pass per array: a finite sum has no NaN or inf terms, and times that
+    # increase strictly between finite ends are finite; otherwise find what is wrong
+    with np.errstate(over='ignore'):
+        if (bool((times[1:] > times[:-1]).all()) and math.isfinite(times[0] + times[-1])
+                and all(math.isfinite(array.sum()) for name, array in checked.items()
+                        if name != 't')):
+            return times, checked['u'], checked.get('y')
     for name, array in checked.items():
         bad = np.flatnonzero(~np.isfinite(array))
         if bad.size:
             raise IdentificationError(
                 f'{name} has {bad.size} NaN or inf values, the first at sample {bad[0]}; '
                 'cut the recording or repair those samples')
-    times = checked['t']
     steps = np.diff(times)
     if not np.all(steps > 0.0):
         first = int(np.flatnonzero(steps <= 0.0)[0]) + 1
@@ -306,11 +313,21 @@ def _refine_frequency(times: np.ndarray, values: np.ndarray, frequency: float, *
     The search stays within a quarter of the spectral main lobe (1 / cycles), so it cannot
     jump to a side lobe.
     """
+    elapsed = times - times[0]
+    total = float(values.sum())
+
     def residual(candidate: float) -> float:
-        phase = candidate * (times - times[0])
-        basis = np.column_stack((np.sin(phase), np.cos(phase), np.ones_like(phase)))
-        _, rss, *_ = np.linalg.lstsq(basis, values, rcond=None)
-        return float(rss[0]) if rss.size else 0.0
+        # least squares on sin, cos and 1 by the 3x3 normal equations (well conditioned
+        # over >= 2 cycles); the residual itself is formed, so its sum of squares keeps
+        # full precision even for a noise-free sine
+        phase = candidate * elapsed
+        sine, cosine = np.sin(phase), np.cos(phase)
+        sum_sine, sum_cosine, cross = float(sine.sum()), float(cosine.sum()), sine @ cosine
+        gram = np.array([[sine @ sine, cross, sum_sine], [cross, cosine @ cosine, sum_cosine],
+                         [sum_sine, sum_cosine, float(sine.size)]])
+        a, b, offset = np.linalg.solve(gram, [sine @ values, cosine @ values, total])
+        remainder = values - a * sine - b * cosine - offset
+        return float(remainder @ remainder)
 
     width = frequency * min(0.02, 0.25 / cycles)
     solution = scipy.optimize.minimize_scalar(
