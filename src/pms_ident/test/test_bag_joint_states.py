@@ -69,7 +69,8 @@ def test_chunks_shared_with_another_topic_decode_vectorised_and_exactly(tmp_path
                 bag.write('/notes', bytes(STORE.serialize_cdr(note, 'std_msgs/msg/String')),
                           log_time_ns=log_time, publish_time_ns=stamp)
     with BagReader(tmp_path / 'mixed') as bag:
-        assert bag.payload_table('/joint_states') is not None  # read in bulk
+        counted = bag.payload_columns('/joint_states', lambda rows: {'n': np.array([len(rows)])})
+        assert counted is not None and counted[1]['n'].sum() == len(states)  # read in bulk
         decoded = read_joint_states(bag)
     for name in FIELDS:
         assert np.array_equal(getattr(decoded, name), getattr(states, name)), name

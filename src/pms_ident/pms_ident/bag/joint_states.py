@@ -7,9 +7,10 @@ The PMS driver publishes one joint (``pms_motor``) with one-element position, ve
 and effort arrays and a constant ``frame_id``, so every message of a recording has the same
 CDR byte layout; only the stamp and the three doubles change. The decoder walks the layout
 of the first message, checks that every message has the same length and the same bytes in
-all structural places (encapsulation, strings, sequence lengths), and then reads the whole
-topic at once with a numpy structured dtype over the concatenated payloads. If any message
-differs it decodes message by message with rosbags instead (same result, slower).
+all structural places (encapsulation, strings, sequence lengths), and reads the topic chunk
+by chunk of the bag with a numpy structured dtype over the chunk's payloads
+(:meth:`pms_ident.bag.reader.BagReader.payload_columns`). If any message differs it decodes
+message by message with rosbags instead (same result, slower).
 """
 
 from __future__ import annotations
@@ -80,11 +81,16 @@ class JointStates:
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class _Layout:
-    """Where the fields of a JointState payload are, and which bytes must match."""
+    """Where the fields of a JointState payload are, and which bytes must match.
+
+    ``structure`` views a payload's structural bytes as unsigned integer fields of 8, 4,
+    2 and 1 bytes; ``reference`` holds their values in the first payload.
+    """
 
     size: int
     dtype: np.dtype
-    structural: np.ndarray
+    structure: np.dtype
+    reference: np.ndarray
     joint: str
     empty: frozenset[str]
 
@@ -120,14 +126,21 @@ def read_joint_states(bag: BagReader | str | os.PathLike, *, topic: str = '/join
     if info is None or info.type != JOINT_STATE_TYPE:
         found = info.type if info else 'missing'
         raise BagError(f'{bag.info.path}: topic {topic} is not a {JOINT_STATE_TYPE} ({found})')
-    table = bag.payload_table(topic)
+    layouts: list[_Layout] = []
+
+    def columns(rows: np.ndarray) -> dict[str, np.ndarray] | None:
+        if not layouts:
+            layout = _layout(rows[0].tobytes(), joint)
+            if layout is None:
+                return None
+            layouts.append(layout)
+        if rows.shape[1] != layouts[0].size or not _same_structure(rows, layouts[0]):
+            return None
+        return _columns(rows, layouts[0])
+
+    table = bag.payload_columns(topic, columns)
     if table is not None:
-        log_time_ns, rows = table
-        layout = _layout(rows[0].tobytes(), joint) if len(rows) else None
-        if layout is not None and rows.shape[1] == layout.size:
-            rows = np.ascontiguousarray(rows)
-            if _same_structure(rows, layout):
-                return _vectorised(rows, layout, log_time_ns)
+        return _joint_states(table[0], table[1], layouts[0])
     return decode_joint_states(list(bag.messages(topics=[topic])), joint=joint)
 
 
@@ -164,44 +177,33 @@ def decode_joint_states(messages: Sequence[BagMessage], *,
     if layout is not None and all(len(payload) == layout.size for payload in payloads):
         rows = np.frombuffer(b''.join(payloads), dtype=np.uint8).reshape(-1, layout.size)
         if _same_structure(rows, layout):
-            return _vectorised(rows, layout, log_time_ns)
+            return _joint_states(log_time_ns, _columns(rows, layout), layout)
     return _decode_each(payloads, log_time_ns, joint)
 
 
 def _same_structure(rows: np.ndarray, layout: _Layout) -> bool:
-    """Return whether every payload row has the structural bytes of the first.
+    """Return whether every payload row has the structural bytes of the layout's first.
 
-    Each run of consecutive structural bytes is cut into unsigned integer fields of 8, 4,
-    2 and 1 bytes of a view of ``rows``, compared as integers: no copy of the payloads.
+    The rows (C-contiguous along each row) are viewed with ``layout.structure`` and
+    compared as integers: no copy of the payloads.
     """
-    edges = np.flatnonzero(np.diff(np.concatenate(([0], layout.structural.view(np.int8),
-                                                   [0]))))
-    pieces = []  # (offset, bytes)
-    for start, stop in zip(edges[::2].tolist(), edges[1::2].tolist()):
-        while start < stop:
-            width = next(width for width in (8, 4, 2, 1) if width <= stop - start)
-            pieces.append((start, width))
-            start += width
-    view = rows.view(np.dtype({
-        'names': [f'piece{index}' for index in range(len(pieces))],
-        'formats': [f'<u{width}' for _, width in pieces],
-        'offsets': [start for start, _ in pieces], 'itemsize': layout.size}))[:, 0]
-    return all(bool((view[name] == view[name][0]).all()) for name in view.dtype.names)
+    view = rows.view(layout.structure)[:, 0]
+    return all(bool((view[name] == layout.reference[name]).all())
+               for name in layout.structure.names)
 
 
-def _vectorised(rows: np.ndarray, layout: _Layout, log_time_ns: np.ndarray) -> JointStates:
-    fields = rows.view(layout.dtype)[:, 0]  # C-contiguous rows of layout.size bytes
-    return JointStates(
-        stamp_ns=fields['sec'].astype(np.int64) * 1_000_000_000 + fields['nanosec'],
-        log_time_ns=log_time_ns,
-        **{name: _column(fields, name) for name in _ARRAYS},
-        joint=layout.joint, empty=layout.empty)
+def _columns(rows: np.ndarray, layout: _Layout) -> dict[str, np.ndarray]:
+    """Return the stamps [ns] and the joint's position, velocity and effort of the rows."""
+    fields = rows.view(layout.dtype)[:, 0]
+    return {'stamp_ns': fields['sec'].astype(np.int64) * 1_000_000_000 + fields['nanosec'],
+            **{name: (fields[name].astype(np.float64) if name in fields.dtype.names
+                      else np.full(len(fields), np.nan)) for name in _ARRAYS}}
 
 
-def _column(fields: np.ndarray, name: str) -> np.ndarray:
-    if name in fields.dtype.names:
-        return fields[name].astype(np.float64)
-    return np.full(len(fields), np.nan)
+def _joint_states(log_time_ns: np.ndarray, columns: dict[str, np.ndarray],
+                  layout: _Layout) -> JointStates:
+    return JointStates(log_time_ns=log_time_ns, **columns, joint=layout.joint,
+                       empty=layout.empty)
 
 
 def _layout(payload: bytes, joint: str | None) -> _Layout | None:
@@ -226,7 +228,19 @@ def _layout(payload: bytes, joint: str | None) -> _Layout | None:
     dtype = np.dtype({
         'names': list(fields), 'formats': [f for f, _ in fields.values()],
         'offsets': [o for _, o in fields.values()], 'itemsize': len(payload)})
-    return _Layout(len(payload), dtype, walker.structural, names[index] if names else '',
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], walker.structural.view(np.int8), [0]))))
+    pieces = []  # (offset, bytes)
+    for start, stop in zip(edges[::2].tolist(), edges[1::2].tolist()):
+        while start < stop:
+            width = next(width for width in (8, 4, 2, 1) if width <= stop - start)
+            pieces.append((start, width))
+            start += width
+    structure = np.dtype({
+        'names': [f'piece{index}' for index in range(len(pieces))],
+        'formats': [f'<u{width}' for _, width in pieces],
+        'offsets': [start for start, _ in pieces], 'itemsize': len(payload)})
+    return _Layout(len(payload), dtype, structure,
+                   np.frombuffer(payload, dtype=structure)[0], names[index] if names else '',
                    frozenset(name for name, (_, count) in arrays.items() if not count))
 
 

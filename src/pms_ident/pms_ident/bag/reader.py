@@ -20,7 +20,7 @@ import operator
 import os
 import re
 import warnings
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from pathlib import Path
 from types import TracebackType
 
@@ -174,24 +174,43 @@ class BagReader:
             return streams[0]
         return heapq.merge(*streams, key=operator.attrgetter('log_time_ns'))
 
-    def payload_table(self, topic: str):
-        """Return (log times [ns], payload rows) of a fixed-size topic in log-time order.
+    def payload_columns(self, topic: str,
+                        columns: Callable[[np.ndarray], dict[str, np.ndarray] | None]
+                        ) -> tuple[np.ndarray, dict[str, np.ndarray]] | None:
+        """Return (log times [ns], columns) of a topic read in bulk, in log-time order.
 
-        Read in bulk (:meth:`McapStorage.payload_table`); None to read it message by
-        message instead.
+        Each chunk's messages of the topic (:meth:`McapStorage.payload_chunks`) are given
+        to ``columns`` as payload rows (a 2-D uint8 array, one row per message), which
+        returns them as 1-D arrays by name, or None when it cannot; the chunks' arrays are
+        joined.
+
+        Returns
+        -------
+        tuple or None
+            None -- read the topic message by message instead -- when a storage cannot
+            be read in bulk (no MCAP summary, sqlite3), the topic has no message, a
+            chunk's messages differ in size, or ``columns`` returned None.
         """
-        parts = [getattr(storage, 'payload_table', lambda _topic: None)(topic)
-                 for storage in self._storages]
-        parts = [part for part in parts if part is None or part[0].size]
-        if not parts or any(part is None for part in parts) \
-                or len({part[1].shape[1] for part in parts}) != 1:
+        times, parts = [], []
+        for storage in self._storages:
+            chunks = getattr(storage, 'payload_chunks', lambda _topic: None)(topic)
+            if chunks is None:
+                return None
+            for chunk in chunks:
+                part = None if chunk is None else columns(chunk[1])
+                if part is None:
+                    return None
+                times.append(chunk[0])
+                parts.append(part)
+        if not parts:
             return None
-        times = np.concatenate([part[0] for part in parts]) if len(parts) > 1 else parts[0][0]
-        rows = np.concatenate([part[1] for part in parts]) if len(parts) > 1 else parts[0][1]
-        if times.size < 2 or bool((times[1:] >= times[:-1]).all()):
-            return times, rows  # in log-time order already (a recorder writes in order)
-        order = np.argsort(times, kind='stable')
-        return times[order], rows[order]
+        log_time_ns = np.concatenate(times)
+        joined = {name: np.concatenate([part[name] for part in parts]) for name in parts[0]}
+        if not bool((log_time_ns[1:] >= log_time_ns[:-1]).all()):  # split bags overlap
+            order = np.argsort(log_time_ns, kind='stable')
+            log_time_ns = log_time_ns[order]
+            joined = {name: column[order] for name, column in joined.items()}
+        return log_time_ns, joined
 
     def close(self) -> None:
         """Close the storage files."""

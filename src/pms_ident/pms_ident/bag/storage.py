@@ -144,43 +144,47 @@ class McapStorage:
         }
         self._channel_ids = {channel.topic: channel.id for channel in channels.values()}
 
-    def payload_table(self, topic: str) -> tuple[np.ndarray, np.ndarray] | None:
-        """Return (log times [ns], payloads as rows of a 2-D uint8 array) of ``topic``.
+    def payload_chunks(self, topic: str) -> Iterator[tuple[np.ndarray, np.ndarray] | None] | None:
+        """Yield per chunk (log times [ns], payloads as rows of a 2-D uint8 array) of ``topic``.
 
         Reads whole chunks and slices the message records out with numpy, with no Python
-        object per message -- for a topic whose messages all have one size (the driver's
-        joint_states). Returns None when that does not hold or the file has no summary
-        (use :meth:`messages` then). Rows are in file order.
+        object per message: records back to back (a chunk of that topic only) are a
+        strided view of the chunk, others are gathered. Yields None for a chunk whose
+        messages of ``topic`` differ in size; chunks without the topic are skipped.
+        Returns None when the file has no summary or lacks the topic (use
+        :meth:`messages` then). Chunks come in file order.
+
+        Raises
+        ------
+        BagError
+            A chunk is damaged (raised while iterating).
         """
         if self._messages is not None or topic not in self._channel_ids:
             return None
-        channel = self._channel_ids[topic]
-        times, rows, size = [], [], None
+        return self._payload_chunks(self._channel_ids[topic])
+
+    def _payload_chunks(self, channel: int) -> Iterator[tuple[np.ndarray, np.ndarray] | None]:
         try:
             for index in self._chunk_indexes:
                 records = self._chunk_records(index)
                 offsets, lengths = _message_records(records, channel)
                 if not offsets.size:
                     continue
-                if size is None:
-                    size = int(lengths[0])
-                if (lengths != size).any():
-                    return None
+                if (lengths != lengths[0]).any():
+                    yield None
+                    continue
                 # each record: opcode, length, channel, sequence, log time, publish time,
-                # payload; records back to back are a strided view, others are gathered
+                # payload
                 data = np.frombuffer(records, dtype=np.uint8)
-                stride = 9 + size
+                stride = 9 + int(lengths[0])
                 if offsets[-1] - offsets[0] == stride * (offsets.size - 1):
                     block = data[offsets[0]:offsets[-1] + stride].reshape(-1, stride)
                 else:
                     block = data[offsets[:, None] + np.arange(stride)]
-                times.append(block[:, 15:23].copy().view('<u8').ravel())
-                rows.append(block[:, 31:])
+                yield (block[:, 15:23].copy().view('<u8').ravel().astype(np.int64),
+                       block[:, 31:])
         except _MCAP_ERRORS as exc:
             raise BagError(f'{self.path}: damaged chunk: {_one_line(exc)}') from None
-        if size is None:
-            return np.zeros(0, np.int64), np.zeros((0, 0), np.uint8)
-        return np.concatenate(times).astype(np.int64), np.concatenate(rows)
 
     def _chunk_records(self, index) -> bytes:
         """Return the uncompressed records of the chunk that ``index`` points to."""
