@@ -124,3 +124,13 @@ def test_bad_recordings_are_refused(t, u, message):
 def test_bad_parameters_are_refused(tau, delay):
     with pytest.raises(IdentificationError, match='tau'):
         simulate_first_order(t=DT * np.arange(20), u=np.ones(20), k=K, tau=tau, delay=delay)
+
+
+@pytest.mark.parametrize('tau_samples', [0.5, 10.0, 1e3, 1e9],
+                         ids=['fast', 'lab', 'slow', 'almost-integrator'])
+def test_free_response_equals_one_running_sum(tau_samples):
+    # summed block by block and stopped at the underflow, yet the values of one cumsum
+    rng = np.random.default_rng(5)
+    a = np.exp(-rng.uniform(0.5, 1.5, 20000) / tau_samples)
+    expected = np.exp(np.cumsum(np.log(a)))
+    assert np.array_equal(validation.first_order_scan(a, np.zeros(a.size))[1], expected)

@@ -7,7 +7,7 @@ actual sample interval with the exact zero-order-hold solution
     x(t[k]) = a_k x(t[k-1]) + (1 - a_k) k u[k],   a_k = exp(-(t[k] - t[k-1]) / tau),
 
 and the dead time is honoured exactly by evaluating that piecewise-exponential solution at
-t - delay. The recurrence runs in compiled code (LAPACK's ``?gtsv``, see
+t - delay. The recurrence runs in compiled code (BLAS ``?tbsv``, see
 :func:`first_order_scan`), so a one-hour 1 kHz recording takes a fraction of a second.
 
 The fit figure is MATLAB ``compare``'s normalised root-mean-square error fit::
@@ -20,7 +20,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-from scipy.linalg.lapack import dgtsv as _gtsv
+from scipy.linalg.blas import dtbsv as _tbsv
 
 from pms_ident.identification.errors import IdentificationError
 from pms_ident.identification.segmentation import check_recording
@@ -28,6 +28,9 @@ from pms_sim.first_order import FirstOrderModel
 
 __all__ = ['ValidationResult', 'first_order_scan', 'simulate_first_order', 'nrmse_fit',
            'validate_model']
+
+#: Below this, exp() of a double is exactly 0.
+_UNDERFLOW = -746.0
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -70,11 +73,11 @@ class ValidationResult:
 def first_order_scan(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Solve x[i] = a[i] x[i-1] + b[i] (x[-1] = 0) and the products P[i] = a[0] ... a[i].
 
-    The recurrence runs in compiled code, one pass: it is the lower-bidiagonal system
-    x[i] - a[i] x[i-1] = b[i], which LAPACK's tridiagonal solver ``?gtsv`` (zero upper
-    diagonal) solves by forward elimination without a row interchange while
-    ``|a[i]| <= 1`` -- exactly the recurrence, in its order. The products are
-    ``exp(cumsum(log a))`` (a running product would crawl through subnormal numbers).
+    The recurrence runs in compiled code, one pass: it is the unit lower-bidiagonal system
+    x[i] - a[i] x[i-1] = b[i], solved by forward substitution (BLAS ``?tbsv``) -- the
+    recurrence itself, in its order. The products are ``exp(cumsum(log a))`` (a running
+    product would crawl through subnormal numbers), summed only until they underflow to
+    0: the rest are 0.
 
     Parameters
     ----------
@@ -96,9 +99,32 @@ def first_order_scan(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarr
     """
     a = np.asarray(a, dtype=float)
     x = np.array(b, dtype=float)
-    if x.size > 1:  # info (a zero pivot) cannot be set: the diagonal stays 1
-        x = _gtsv(-a[1:], np.ones(x.size), np.zeros(x.size - 1), x, overwrite_b=True)[3]
-    return x, np.exp(np.cumsum(np.log(np.maximum(a, 1e-300))))
+    if x.size > 1:
+        band = np.empty((2, x.size), order='F')  # the band: unit diagonal, then -a
+        band[0] = 1.0
+        np.negative(a[1:], out=band[1, :-1])
+        band[1, -1] = 0.0
+        x = _tbsv(1, band, x, lower=1, diag=1, overwrite_x=1)
+    return x, _prefix_products(a)
+
+
+def _prefix_products(a: np.ndarray) -> np.ndarray:
+    """Return exp(cumsum(log a)) (a >= 1e-300 taken), stopping once it underflows to 0.
+
+    The running sum is continued block by block (doubling blocks), in the order
+    ``numpy.cumsum`` adds, so the values are those of one cumsum over all of ``a``.
+    """
+    products = np.zeros(a.size)
+    start, total, size = 0, 0.0, 4096
+    while start < a.size:
+        stop = min(start + size, a.size)
+        sums = np.cumsum(np.concatenate(([total], np.log(np.maximum(a[start:stop], 1e-300)))))
+        np.exp(sums[1:], out=products[start:stop])
+        total = float(sums[-1])
+        start, size = stop, 2 * size
+        if total < _UNDERFLOW and start < a.size and a[start:].max() <= 1.0:
+            break  # later sums only fall: their exp is 0
+    return products
 
 
 def _responses(t: np.ndarray, u: np.ndarray, *, k: float, tau: float,
@@ -116,13 +142,25 @@ def _responses(t: np.ndarray, u: np.ndarray, *, k: float, tau: float,
         return forced, free
     # the delayed output is the undelayed one at t - delay: find the sample interval
     # (t[j-1], t[j]] holding each t - delay and decay from t[j-1] with u[j] held
+    # (in place, in the order of decay = exp(-(t - delay - t[j-1]) / tau),
+    # forced = decay forced[j-1] + (1 - decay) k u[j], free = decay free[j-1])
     shifted = t - delay
     j = _interval_index(t, shifted)
     before = j == 0
-    j = np.maximum(j, 1)
-    decay = np.exp(-(shifted - t[j - 1]) / tau)
-    delayed_forced = decay * forced[j - 1] + (1.0 - decay) * k * u[j]
-    delayed_free = decay * free[j - 1]
+    np.maximum(j, 1, out=j)
+    previous = j - 1
+    decay = np.subtract(shifted, t[previous], out=shifted)
+    np.negative(decay, out=decay)
+    np.divide(decay, tau, out=decay)
+    np.exp(decay, out=decay)
+    delayed_forced = forced[previous]
+    delayed_forced *= decay
+    held = np.subtract(1.0, decay)
+    held *= k
+    held *= u[j]
+    delayed_forced += held
+    delayed_free = free[previous]
+    delayed_free *= decay
     delayed_forced[before] = 0.0
     delayed_free[before] = 1.0
     return delayed_forced, delayed_free
