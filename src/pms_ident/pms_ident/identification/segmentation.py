@@ -237,11 +237,18 @@ def _holds(t: np.ndarray, u: np.ndarray, *, min_hold: float,
     breaks = np.flatnonzero(np.abs(np.diff(u)) > tolerance) + 1
     firsts = np.concatenate(([0], breaks))
     stops = np.concatenate((breaks, [u.size]))
-    spread = np.maximum.reduceat(u, firsts) - np.minimum.reduceat(u, firsts)
     # the run of samples first..stop-1 spans (t[first-1], t[stop-1]]
     begins = t[np.maximum(firsts - 1, 0)]
-    lengths = t[stops - 1] - begins
-    keep = (spread <= tolerance) & (lengths >= min_hold)
+    long = (t[stops - 1] - begins) >= min_hold
+    firsts, stops = firsts[long], stops[long]
+    # the spread of the long runs only: reduce over [first, stop) and drop the gaps
+    # between them (the last reduction runs to the end of u)
+    bounds = np.column_stack((firsts, stops)).ravel()
+    if bounds.size and bounds[-1] == u.size:
+        bounds = bounds[:-1]
+    spread = (np.maximum.reduceat(u, bounds) - np.minimum.reduceat(u, bounds))[::2] \
+        if bounds.size else np.zeros(0)
+    keep = spread <= tolerance
     return list(zip(firsts[keep].tolist(), stops[keep].tolist()))
 
 
@@ -314,19 +321,28 @@ def _refine_frequency(times: np.ndarray, values: np.ndarray, frequency: float, *
     jump to a side lobe.
     """
     elapsed = times - times[0]
-    total = float(values.sum())
+    count = values.size
+    mean = float(values.sum()) / count
+    centred = values - mean
 
     def residual(candidate: float) -> float:
-        # least squares on sin, cos and 1 by the 3x3 normal equations (well conditioned
+        # least squares on sin, cos and 1: the offset eliminated by centring, the 2x2
+        # normal equations of the centred sin and cos solved directly (well conditioned
         # over >= 2 cycles); the residual itself is formed, so its sum of squares keeps
         # full precision even for a noise-free sine
         phase = candidate * elapsed
-        sine, cosine = np.sin(phase), np.cos(phase)
-        sum_sine, sum_cosine, cross = float(sine.sum()), float(cosine.sum()), sine @ cosine
-        gram = np.array([[sine @ sine, cross, sum_sine], [cross, cosine @ cosine, sum_cosine],
-                         [sum_sine, sum_cosine, float(sine.size)]])
-        a, b, offset = np.linalg.solve(gram, [sine @ values, cosine @ values, total])
-        remainder = values - a * sine - b * cosine - offset
+        sine = np.sin(phase)
+        cosine = np.cos(phase, out=phase)
+        mean_sine, mean_cosine = float(sine.sum()) / count, float(cosine.sum()) / count
+        sine -= mean_sine
+        cosine -= mean_cosine
+        ss, cc, sc = float(sine @ sine), float(cosine @ cosine), float(sine @ cosine)
+        sv, cv = float(sine @ centred), float(cosine @ centred)
+        determinant = ss * cc - sc * sc
+        sine *= (sv * cc - cv * sc) / determinant
+        cosine *= (cv * ss - sv * sc) / determinant
+        remainder = centred - sine
+        remainder -= cosine
         return float(remainder @ remainder)
 
     width = frequency * min(0.02, 0.25 / cycles)
