@@ -169,14 +169,20 @@ def _responses(t: np.ndarray, u: np.ndarray, *, k: float, tau: float,
 def _interval_index(t: np.ndarray, shifted: np.ndarray) -> np.ndarray:
     """Return ``numpy.searchsorted(t, shifted, side='left')`` for ``shifted = t - delay``.
 
-    With (nearly) even sampling the answer is the sample number minus one lag: that guess
-    is checked against its interval and only the misses are searched.
+    With (nearly) even sampling the answer is the sample number minus one lag, j = i - lag
+    (0 for the first lag + 1 samples): that guess is checked against its interval
+    t[j-1] < shifted <= t[j] with shifted slices of t, and only the misses are searched.
     """
     size = t.size
     lag = size - 1 - int(np.searchsorted(t, shifted[-1], side='left'))
-    index = np.clip(np.arange(-lag, size - lag), 0, size)
-    bounds = np.concatenate(([-np.inf], t, [np.inf]))  # bounds[j] = t[j - 1]
-    missed = np.flatnonzero((bounds[index] >= shifted) | (shifted > bounds[index + 1]))
+    index = np.arange(-lag, size - lag)
+    index[:lag] = 0
+    wrong = np.empty(size, dtype=bool)
+    np.greater(shifted[:lag + 1], t[0], out=wrong[:lag + 1])
+    later = shifted[lag + 1:]
+    np.greater_equal(t[:size - lag - 1], later, out=wrong[lag + 1:])
+    wrong[lag + 1:] |= later > t[1:size - lag]
+    missed = np.flatnonzero(wrong)
     index[missed] = np.searchsorted(t, shifted[missed], side='left')
     return index
 
