@@ -245,21 +245,35 @@ def fit_sine(*, t: np.ndarray, x: np.ndarray, frequency: float,
     >>> round(fit.amplitude, 6), round(fit.phase, 6), round(fit.offset, 6)
     (2.0, 0.5, 1.0)
     """
+    return _fit_sines(t, (x,), frequency=frequency, reference=reference)[0]
+
+
+def _fit_sines(t: np.ndarray, signals: Sequence[np.ndarray], *, frequency: float,
+               reference: float) -> tuple[SineFit, ...]:
+    """Fit each signal as :func:`fit_sine` does, on one basis (computed once)."""
     t = np.asarray(t, dtype=float)
-    x = np.asarray(x, dtype=float)
-    if t.shape != x.shape or t.ndim != 1 or t.size < 4:
-        raise IdentificationError(
-            f'a sine fit needs equally long 1-D t and x of >= 4 samples, got {t.shape}, '
-            f'{x.shape}')
+    signals = [np.asarray(x, dtype=float) for x in signals]
+    for x in signals:
+        if t.shape != x.shape or t.ndim != 1 or t.size < 4:
+            raise IdentificationError(
+                f'a sine fit needs equally long 1-D t and x of >= 4 samples, got {t.shape}, '
+                f'{x.shape}')
     if not frequency > 0.0:
         raise IdentificationError(f'a sine fit needs frequency > 0 rad/s, got {frequency}')
     angle = frequency * (t - reference)
     basis = np.column_stack((np.sin(angle), np.cos(angle), np.ones_like(angle)))
+    inverse = np.linalg.pinv(basis.T @ basis)
+    return tuple(_fit_on_basis(basis, inverse, x, frequency=frequency, reference=reference)
+                 for x in signals)
+
+
+def _fit_on_basis(basis: np.ndarray, inverse: np.ndarray, x: np.ndarray, *,
+                  frequency: float, reference: float) -> SineFit:
     coefficients, *_ = np.linalg.lstsq(basis, x, rcond=None)
     a, b, offset = (float(value) for value in coefficients)
     residual = x - basis @ coefficients
     rss = float(np.dot(residual, residual))
-    covariance = rss / (t.size - 3) * np.linalg.pinv(basis.T @ basis)
+    covariance = rss / (x.size - 3) * inverse
     amplitude = math.hypot(a, b)
     if amplitude > 0.0:
         va, vb, cab = covariance[0, 0], covariance[1, 1], covariance[0, 1]
@@ -272,9 +286,9 @@ def fit_sine(*, t: np.ndarray, x: np.ndarray, frequency: float,
         frequency=float(frequency), reference=float(reference), amplitude=amplitude,
         amplitude_stderr=math.sqrt(max(amplitude_var, 0.0)), phase=math.atan2(b, a),
         phase_stderr=math.sqrt(max(phase_var, 0.0)), offset=offset,
-        residual_rms=math.sqrt(rss / t.size),
+        residual_rms=math.sqrt(rss / x.size),
         fit_percent=100.0 * (1.0 - math.sqrt(rss) / spread) if spread > 0.0 else math.nan,
-        samples=int(t.size))
+        samples=int(x.size))
 
 
 def identify_frequency(*, t: np.ndarray, u: np.ndarray, y: np.ndarray,
@@ -358,8 +372,8 @@ def _point(t: np.ndarray, u: np.ndarray, y: np.ndarray, segment: Segment) -> Fre
         raise IdentificationError(
             f'sine segment {segment.index}: the applied input is constant; was the driver '
             'disabled?')
-    fit_in = fit_sine(t=t[span], x=u[span], frequency=frequency, reference=begin)
-    fit_out = fit_sine(t=t[span], x=y[span], frequency=frequency, reference=begin)
+    fit_in, fit_out = _fit_sines(t[span], (u[span], y[span]), frequency=frequency,
+                                 reference=begin)
     ratio = fit_out.phasor / fit_in.phasor
     gain = abs(ratio)
     return FrequencyPoint(
