@@ -39,19 +39,19 @@ RATE = 1000.0
 
 def build_bag(path: Path, minutes: float) -> int:
     """Write the bag unless it exists; return its message count."""
-    program = Program()  # the lab's Q5 steps and Q8 sweep, ~31 s
-    one = np.array([program.command_at(t)
-                    for t in np.arange(round(program.duration * RATE)) / RATE])
-    commands = np.tile(one, int(np.ceil(minutes * 60 * RATE / one.size)))
-    commands = commands[:round(minutes * 60 * RATE)]
+    samples = round(minutes * 60 * RATE)
     if not path.exists():
+        program = Program()  # the lab's Q5 steps and Q8 sweep, ~31 s
+        one = np.array([program.command_at(t)
+                        for t in np.arange(round(program.duration * RATE)) / RATE])
+        commands = np.tile(one, int(np.ceil(samples / one.size)))[:samples]
         params = preset('virtual_pms').replace(coulomb_friction=0.0, stiction=0.0)
         run = simulate(params, commands, sample_time=1 / RATE, seed=1)
         stamp_ns = 1_800_000_000 * 10**9 + np.arange(run['time'].size) * round(1e9 / RATE)
         write_joint_state_bag(path, JointStates(
             stamp_ns=stamp_ns, log_time_ns=stamp_ns + 150_000, position=run['position'],
             velocity=run['velocity'], effort=run['voltage'], joint='pms_motor'))
-    return commands.size + 1
+    return samples + 1  # the simulation's initial sample too
 
 
 #: The pipeline's stages, by the functions of :mod:`pms_ident.pipeline` that do them.
