@@ -31,10 +31,11 @@ as ``compare`` estimates it).
 
 Long records: the simulation is the first-order recurrence in compiled code
 (:func:`.first_order_scan`), a few passes over the arrays per evaluation, and the
-Jacobian is built from the same passes. A record with more than ``prefix_samples`` estimation samples (300 000: five minutes at
-1 kHz) is first fitted on that prefix, simulated exactly from the record's start, then
-the least squares continue from there on every sample, which takes only one or two more
-iterations: the final estimate, its errors and fits use the whole record.
+Jacobian is built from the same passes. A record with more than ``prefix_samples``
+estimation samples (300 000: five minutes at 1 kHz) is first fitted on that prefix,
+simulated exactly from the record's start, then the least squares continue from there on
+every sample, which takes only one or two more iterations: the final estimate, its errors
+and fits use the whole record.
 """
 
 from __future__ import annotations
