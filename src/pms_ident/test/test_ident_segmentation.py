@@ -8,7 +8,7 @@ import pytest
 from pms_ident.errors import PmsIdentError
 from pms_ident.identification import (
     IdentificationError, check_recording, detect_segments, find_segments, identify_frequency,
-    identify_steps, segment_span, simulate_first_order, validate_model)
+    identify_steps, segment_span, segmentation, simulate_first_order, validate_model)
 from pms_ident.segment_marks import Segment
 
 DT = 1e-3  # s, the lab's 1 kHz sample rate
@@ -203,3 +203,18 @@ def test_an_hour_at_1khz_segments_and_identifies():
     assert [segment.kind for segment in found] == [segment.kind for segment in block] * repeats
     assert len(steps.steps) == repeats and len(sweep.points) == 2 * repeats
     assert steps.log_slope.k == pytest.approx(168.29, rel=1e-3) and fit > 99.0
+
+
+@pytest.mark.parametrize('phase', [np.linspace(0.0, 2 * np.pi * 2.3, 3000),
+                                   np.linspace(0.0, 2 * np.pi * 40.0, 3000),
+                                   np.full(3000, 0.3)],
+                         ids=['two-cycles', 'many-cycles', 'constant-phase'])
+def test_sine_least_squares_equals_lstsq(phase):
+    # closed-form normal equations, or lstsq itself when sin and cos are collinear
+    rng = np.random.default_rng(6)
+    values = 0.7 * np.sin(phase + 0.4) + 1.5 + rng.normal(0.0, 0.01, phase.size)
+    basis = np.column_stack((np.sin(phase), np.cos(phase), np.ones_like(phase)))
+    expected, *_ = np.linalg.lstsq(basis, values, rcond=None)
+    a, b, offset, residual = segmentation._sine_least_squares(phase, values)
+    assert [a, b, offset] == pytest.approx(expected, rel=1e-9, abs=1e-12)
+    assert residual == pytest.approx(values - basis @ expected, abs=1e-12)

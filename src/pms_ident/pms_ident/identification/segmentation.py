@@ -321,28 +321,9 @@ def _refine_frequency(times: np.ndarray, values: np.ndarray, frequency: float, *
     jump to a side lobe.
     """
     elapsed = times - times[0]
-    count = values.size
-    mean = float(values.sum()) / count
-    centred = values - mean
 
     def residual(candidate: float) -> float:
-        # least squares on sin, cos and 1: the offset eliminated by centring, the 2x2
-        # normal equations of the centred sin and cos solved directly (well conditioned
-        # over >= 2 cycles); the residual itself is formed, so its sum of squares keeps
-        # full precision even for a noise-free sine
-        phase = candidate * elapsed
-        sine = np.sin(phase)
-        cosine = np.cos(phase, out=phase)
-        mean_sine, mean_cosine = float(sine.sum()) / count, float(cosine.sum()) / count
-        sine -= mean_sine
-        cosine -= mean_cosine
-        ss, cc, sc = float(sine @ sine), float(cosine @ cosine), float(sine @ cosine)
-        sv, cv = float(sine @ centred), float(cosine @ centred)
-        determinant = ss * cc - sc * sc
-        sine *= (sv * cc - cv * sc) / determinant
-        cosine *= (cv * ss - sv * sc) / determinant
-        remainder = centred - sine
-        remainder -= cosine
+        remainder = _sine_least_squares(candidate * elapsed, values)[3]
         return float(remainder @ remainder)
 
     width = frequency * min(0.02, 0.25 / cycles)
@@ -350,6 +331,42 @@ def _refine_frequency(times: np.ndarray, values: np.ndarray, frequency: float, *
         residual, bounds=(frequency - width, frequency + width), method='bounded',
         options={'xatol': 1e-10 * frequency})
     return float(solution.x)
+
+
+def _sine_least_squares(phase: np.ndarray, values: np.ndarray, *, residual: bool = True
+                        ) -> tuple[float, float, float, np.ndarray | None]:
+    """Fit values = a sin(phase) + b cos(phase) + offset; return a, b, offset, residual.
+
+    The offset is eliminated by centring, and the 2x2 normal equations of the centred sin
+    and cos are solved in closed form (well conditioned over a cycle or more; ``lstsq``
+    when sin and cos are nearly collinear over the samples). The residual is formed
+    directly (None unless ``residual``), so its sum of squares keeps full precision even
+    for a noise-free sine.
+    """
+    count = values.size
+    mean = float(values.sum()) / count
+    sine, cosine = np.sin(phase), np.cos(phase)
+    mean_sine, mean_cosine = float(sine.sum()) / count, float(cosine.sum()) / count
+    sine -= mean_sine
+    cosine -= mean_cosine
+    ss, cc, sc = float(sine @ sine), float(cosine @ cosine), float(sine @ cosine)
+    determinant = ss * cc - sc * sc
+    if not determinant > 1e-9 * ss * cc:
+        basis = np.column_stack((np.sin(phase), np.cos(phase), np.ones_like(phase)))
+        coefficients, *_ = np.linalg.lstsq(basis, values, rcond=None)
+        return (*(float(value) for value in coefficients), values - basis @ coefficients)
+    remainder = values - mean
+    sv, cv = float(sine @ remainder), float(cosine @ remainder)
+    a = (sv * cc - cv * sc) / determinant
+    b = (cv * ss - sv * sc) / determinant
+    offset = mean - a * mean_sine - b * mean_cosine
+    if not residual:
+        return a, b, offset, None
+    sine *= a
+    cosine *= b
+    remainder -= sine
+    remainder -= cosine
+    return a, b, offset, remainder
 
 
 def _phase_start(t: np.ndarray, u: np.ndarray, middle: np.ndarray, first: int, stop: int,
@@ -361,9 +378,8 @@ def _phase_start(t: np.ndarray, u: np.ndarray, middle: np.ndarray, first: int, s
     which then looks like the last sample of a hold at that level.
     """
     reference = float(t[first - 1])
-    phase = frequency * (middle[first:stop] - reference)
-    basis = np.column_stack((np.sin(phase), np.cos(phase), np.ones_like(phase)))
-    (a, b, _), *_ = np.linalg.lstsq(basis, u[first:stop], rcond=None)
+    a, b, _, _ = _sine_least_squares(frequency * (middle[first:stop] - reference),
+                                     u[first:stop], residual=False)
     interval = float(t[first] - t[first - 1])
     period = 2.0 * math.pi / frequency
     # A sin(w (m - reference) + phi) = A sin(w (m - dt/2 - start)) for start:
@@ -380,16 +396,13 @@ def _sine_segment(t: np.ndarray, u: np.ndarray, middle: np.ndarray, start: float
     span = slice(*np.searchsorted(t, [start, end], side='right'))
     if span.stop - span.start < 4:
         return None
-    phase = frequency * (middle[span] - start)
-    basis = np.column_stack((np.sin(phase), np.cos(phase), np.ones_like(phase)))
-    coefficients, *_ = np.linalg.lstsq(basis, u[span], rcond=None)
-    residual = u[span] - basis @ coefficients
-    spread = u[span] - u[span].mean()
+    values = u[span]
+    a, b, offset, residual = _sine_least_squares(frequency * (middle[span] - start), values)
+    spread = values - values.mean()
     if np.linalg.norm(residual) > (1.0 - _SINE_MIN_FIT / 100.0) * np.linalg.norm(spread):
         return None
-    return Segment(index=0, kind='sine', start=start, end=end,
-                   amplitude=float(math.hypot(coefficients[0], coefficients[1])),
-                   offset=float(coefficients[2]), frequency=float(frequency))
+    return Segment(index=0, kind='sine', start=start, end=end, amplitude=math.hypot(a, b),
+                   offset=offset, frequency=float(frequency))
 
 
 def _count_cycles(segment: Segment) -> Segment | None:
