@@ -186,14 +186,14 @@ class McapStorage:
         except _MCAP_ERRORS as exc:
             raise BagError(f'{self.path}: damaged chunk: {_one_line(exc)}') from None
 
-    def _chunk_records(self, index) -> bytes:
+    def _chunk_records(self, index) -> bytes | memoryview:
         """Return the uncompressed records of the chunk that ``index`` points to."""
         self._stream.seek(index.chunk_start_offset)
-        raw = self._stream.read(index.chunk_length)
+        raw = memoryview(self._stream.read(index.chunk_length))  # slices without copies
         # opcode, record length, start, end, uncompressed size, crc, compression, records
         uncompressed_size, = struct.unpack_from('<Q', raw, 25)
         name_length, = struct.unpack_from('<I', raw, 37)
-        compression = raw[41:41 + name_length].decode()
+        compression = bytes(raw[41:41 + name_length]).decode()
         start = 41 + name_length + 8
         records = raw[start:start + struct.unpack_from('<Q', raw, start - 8)[0]]
         if compression == 'zstd':
@@ -325,7 +325,8 @@ class _StrictStream:
 _MESSAGE_OPCODE = 0x05
 
 
-def _message_records(records: bytes, channel: int) -> tuple[np.ndarray, np.ndarray]:
+def _message_records(records: bytes | memoryview,
+                     channel: int) -> tuple[np.ndarray, np.ndarray]:
     """Offsets and lengths of the Message records of ``channel`` in a chunk's records.
 
     A chunk of one topic and one message size is found in one vectorised check (a fixed
