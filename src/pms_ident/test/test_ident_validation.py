@@ -45,12 +45,15 @@ def test_uneven_sample_times_and_initial_state():
                               'long', 'beyond-record'])
 @pytest.mark.parametrize('uneven', [False, True], ids=['even', 'uneven'])
 def test_delayed_sample_interval_is_the_searched_one(delay, uneven):
-    # the interval (t[j-1], t[j]] holding t - delay, found from a guessed lag
+    # the interval (t[j-1], t[j]] holding t - delay: j = i - lag when a lag is found
     rng = np.random.default_rng(4)
     t = (np.cumsum(rng.uniform(0.2 * DT, 1.8 * DT, 5000)) if uneven
          else 1.8e9 + DT * np.arange(5000))  # epoch-like stamps: rounded intervals
-    assert np.array_equal(validation._interval_index(t, t - delay),
-                          np.searchsorted(t, t - delay, side='left'))
+    lag = validation._constant_lag(t, t - delay)
+    searched = np.searchsorted(t, t - delay, side='left')
+    assert (lag is not None) == np.array_equal(
+        searched, np.maximum(np.arange(t.size) - (lag or 0), 0))
+    assert uneven or lag is not None or delay == DT  # even sampling: a lag (unless on edges)
 
 
 @pytest.mark.parametrize('delay', [0.0, 3 * DT, 2.4 * DT, 0.3 * DT],

@@ -141,50 +141,40 @@ def _responses(t: np.ndarray, u: np.ndarray, *, k: float, tau: float,
     if delay == 0.0:
         return forced, free
     # the delayed output is the undelayed one at t - delay: find the sample interval
-    # (t[j-1], t[j]] holding each t - delay and decay from t[j-1] with u[j] held
-    # (in place, in the order of decay = exp(-(t - delay - t[j-1]) / tau),
-    # forced = decay forced[j-1] + (1 - decay) k u[j], free = decay free[j-1])
+    # (t[j-1], t[j]] holding each t - delay and decay from t[j-1] with u[j] held;
+    # before the record (j = 0) the output is the initial state
     shifted = t - delay
-    j = _interval_index(t, shifted)
-    before = j == 0
-    np.maximum(j, 1, out=j)
-    previous = j - 1
-    decay = np.subtract(shifted, t[previous], out=shifted)
-    np.negative(decay, out=decay)
-    np.divide(decay, tau, out=decay)
-    np.exp(decay, out=decay)
-    delayed_forced = forced[previous]
-    delayed_forced *= decay
-    held = np.subtract(1.0, decay)
-    held *= k
-    held *= u[j]
-    delayed_forced += held
-    delayed_free = free[previous]
-    delayed_free *= decay
-    delayed_forced[before] = 0.0
-    delayed_free[before] = 1.0
+    lag = _constant_lag(t, shifted)
+    if lag is not None:  # j = i - lag: slices
+        after = slice(lag + 1, t.size)
+        previous, held_at = slice(0, t.size - lag - 1), slice(1, t.size - lag)
+    else:
+        j = np.searchsorted(t, shifted, side='left')
+        after = np.flatnonzero(j)
+        held_at = j[after]
+        previous = held_at - 1
+    decay = np.exp(-(shifted[after] - t[previous]) / tau)
+    delayed_forced = np.zeros(t.size)
+    delayed_forced[after] = decay * forced[previous] + (1.0 - decay) * k * u[held_at]
+    delayed_free = np.ones(t.size)
+    delayed_free[after] = decay * free[previous]
     return delayed_forced, delayed_free
 
 
-def _interval_index(t: np.ndarray, shifted: np.ndarray) -> np.ndarray:
-    """Return ``numpy.searchsorted(t, shifted, side='left')`` for ``shifted = t - delay``.
+def _constant_lag(t: np.ndarray, shifted: np.ndarray) -> int | None:
+    """Return L when ``numpy.searchsorted(t, shifted, side='left')`` is max(i - L, 0).
 
-    With (nearly) even sampling the answer is the sample number minus one lag, j = i - lag
-    (0 for the first lag + 1 samples): that guess is checked against its interval
-    t[j-1] < shifted <= t[j] with shifted slices of t, and only the misses are searched.
+    That is so for (nearly) even sampling and ``shifted = t - delay``: each shifted[i]
+    lies in (t[i-L-1], t[i-L]] (or at most t[0] for the first L + 1 samples), checked with
+    slices of t. None when any does not.
     """
     size = t.size
     lag = size - 1 - int(np.searchsorted(t, shifted[-1], side='left'))
-    index = np.arange(-lag, size - lag)
-    index[:lag] = 0
-    wrong = np.empty(size, dtype=bool)
-    np.greater(shifted[:lag + 1], t[0], out=wrong[:lag + 1])
     later = shifted[lag + 1:]
-    np.greater_equal(t[:size - lag - 1], later, out=wrong[lag + 1:])
-    wrong[lag + 1:] |= later > t[1:size - lag]
-    missed = np.flatnonzero(wrong)
-    index[missed] = np.searchsorted(t, shifted[missed], side='left')
-    return index
+    if (bool((shifted[:lag + 1] <= t[0]).all()) and bool((t[:size - lag - 1] < later).all())
+            and bool((later <= t[1:size - lag]).all())):
+        return lag
+    return None
 
 
 def simulate_first_order(*, t: np.ndarray, u: np.ndarray, k: float, tau: float,
