@@ -113,14 +113,23 @@ def main():
     parser.add_argument('--minutes', type=float, default=60.0)
     parser.add_argument('--skip-floor', action='store_true',
                         help='skip the rosbags floor (38 s on the 1-hour bag): print times only')
+    parser.add_argument('--repeat', type=int, default=1,
+                        help='time each part this many times and keep the fastest (on a '
+                        'shared machine other loads only add time)')
     args = parser.parse_args()
     path = Path(tempfile.gettempdir()) / f'pms-bench-identify-{args.minutes:g}min'
     start = time.perf_counter()
     count = build_bag(path, args.minutes)
     print(f'bag: {path} ({count} messages; ready in {time.perf_counter() - start:.0f} s)')
-    identify_s, stages, summary = time_identify(path)
-    whole_s, fitted = time_output_error(path)
-    rosbags_s, decoded = (math.nan, 0) if args.skip_floor else time_rosbags(path)
+    repeat = max(args.repeat, 1)
+    identify_s, stages, summary = min(
+        (time_identify(path) for _ in range(repeat)),
+        key=lambda run: run[0] - run[1].get('whole-record fit', 0.0))
+    whole_s, fitted = min(time_output_error(path) for _ in range(repeat))
+    rosbags_s, decoded = (math.nan, 0) if args.skip_floor else min(
+        time_rosbags(path) for _ in range(repeat))
+    if repeat > 1:
+        print(f'fastest of {repeat} runs each')
     print(f'identify: {identify_s:.1f} s  ({summary[:160]}...)')
     for stage in ('decode', *STAGES):
         print(f'  {stage}: {stages.get(stage, 0.0):.2f} s')
