@@ -13,7 +13,25 @@ runs), then times in the same run:
   first 300 000, then refined on all; see :mod:`pms_ident.identification.output_error`);
 - the floor: ``rosbags`` AnyReader merely deserialising the same messages one by one.
 
-Run: ``.venv/bin/python benchmarks/bench_identify.py [--minutes 60]``.
+Run: ``.venv/bin/python benchmarks/bench_identify.py [--minutes 60] [--repeat 3]``.
+
+Figures on the team's 2-core VM (shared with other engineers' loads, so ``--repeat 3``:
+the fastest of three runs of each part), the code at a21ae20 and after issue 18's
+identification work, back to back in one session:
+
+=================================== =========== =========
+part                                 a21ae20     now
+=================================== =========== =========
+decode                               2.14 s      0.47 s
+segmentation                         2.06 s      1.24 s
+step fits                            0.77 s      0.70 s
+frequency fit                        0.48 s      0.39 s
+validation                           2.88 s      0.94 s
+identify without the whole-record    8.4 s       3.8 s
+rosbags deserialise (the floor)      34.4 s      34.3 s
+ratio to the floor                   0.25        0.11
+whole-record fit alone               11.1 s      7.0 s
+=================================== =========== =========
 """
 
 import argparse
