@@ -13,7 +13,25 @@ runs), then times in the same run:
   first 300 000, then refined on all; see :mod:`pms_ident.identification.output_error`);
 - the floor: ``rosbags`` AnyReader merely deserialising the same messages one by one.
 
-Run: ``.venv/bin/python benchmarks/bench_identify.py [--minutes 60]``.
+Run: ``.venv/bin/python benchmarks/bench_identify.py [--minutes 60] [--repeat 3]``.
+
+Figures on the team's 2-core VM (shared with other engineers' loads, so ``--repeat 3``:
+the fastest of three runs of each part), the code at a21ae20 and after issue 18's
+identification work, back to back in one session:
+
+=================================== =========== =========
+part                                 a21ae20     now
+=================================== =========== =========
+decode                               2.14 s      0.47 s
+segmentation                         2.06 s      1.24 s
+step fits                            0.77 s      0.70 s
+frequency fit                        0.48 s      0.39 s
+validation                           2.88 s      0.94 s
+identify without the whole-record    8.4 s       3.8 s
+rosbags deserialise (the floor)      34.4 s      34.3 s
+ratio to the floor                   0.25        0.11
+whole-record fit alone               11.1 s      7.0 s
+=================================== =========== =========
 """
 
 import argparse
@@ -39,19 +57,19 @@ RATE = 1000.0
 
 def build_bag(path: Path, minutes: float) -> int:
     """Write the bag unless it exists; return its message count."""
-    program = Program()  # the lab's Q5 steps and Q8 sweep, ~31 s
-    one = np.array([program.command_at(t)
-                    for t in np.arange(round(program.duration * RATE)) / RATE])
-    commands = np.tile(one, int(np.ceil(minutes * 60 * RATE / one.size)))
-    commands = commands[:round(minutes * 60 * RATE)]
+    samples = round(minutes * 60 * RATE)
     if not path.exists():
+        program = Program()  # the lab's Q5 steps and Q8 sweep, ~31 s
+        one = np.array([program.command_at(t)
+                        for t in np.arange(round(program.duration * RATE)) / RATE])
+        commands = np.tile(one, int(np.ceil(samples / one.size)))[:samples]
         params = preset('virtual_pms').replace(coulomb_friction=0.0, stiction=0.0)
         run = simulate(params, commands, sample_time=1 / RATE, seed=1)
         stamp_ns = 1_800_000_000 * 10**9 + np.arange(run['time'].size) * round(1e9 / RATE)
         write_joint_state_bag(path, JointStates(
             stamp_ns=stamp_ns, log_time_ns=stamp_ns + 150_000, position=run['position'],
             velocity=run['velocity'], effort=run['voltage'], joint='pms_motor'))
-    return commands.size + 1
+    return samples + 1  # the simulation's initial sample too
 
 
 #: The pipeline's stages, by the functions of :mod:`pms_ident.pipeline` that do them.
@@ -113,14 +131,23 @@ def main():
     parser.add_argument('--minutes', type=float, default=60.0)
     parser.add_argument('--skip-floor', action='store_true',
                         help='skip the rosbags floor (38 s on the 1-hour bag): print times only')
+    parser.add_argument('--repeat', type=int, default=1,
+                        help='time each part this many times and keep the fastest (on a '
+                        'shared machine other loads only add time)')
     args = parser.parse_args()
     path = Path(tempfile.gettempdir()) / f'pms-bench-identify-{args.minutes:g}min'
     start = time.perf_counter()
     count = build_bag(path, args.minutes)
     print(f'bag: {path} ({count} messages; ready in {time.perf_counter() - start:.0f} s)')
-    identify_s, stages, summary = time_identify(path)
-    whole_s, fitted = time_output_error(path)
-    rosbags_s, decoded = (math.nan, 0) if args.skip_floor else time_rosbags(path)
+    repeat = max(args.repeat, 1)
+    identify_s, stages, summary = min(
+        (time_identify(path) for _ in range(repeat)),
+        key=lambda run: run[0] - run[1].get('whole-record fit', 0.0))
+    whole_s, fitted = min(time_output_error(path) for _ in range(repeat))
+    rosbags_s, decoded = (math.nan, 0) if args.skip_floor else min(
+        time_rosbags(path) for _ in range(repeat))
+    if repeat > 1:
+        print(f'fastest of {repeat} runs each')
     print(f'identify: {identify_s:.1f} s  ({summary[:160]}...)')
     for stage in ('decode', *STAGES):
         print(f'  {stage}: {stages.get(stage, 0.0):.2f} s')

@@ -8,7 +8,7 @@ import pytest
 from pms_ident.errors import PmsIdentError
 from pms_ident.identification import (
     IdentificationError, check_recording, detect_segments, find_segments, identify_frequency,
-    identify_steps, segment_span, simulate_first_order, validate_model)
+    identify_steps, segment_span, segmentation, simulate_first_order, validate_model)
 from pms_ident.segment_marks import Segment
 
 DT = 1e-3  # s, the lab's 1 kHz sample rate
@@ -165,11 +165,25 @@ def test_input_without_excitation_is_refused(u, message):
     ({'u': np.r_[np.zeros(100), np.nan, np.ones(99)]}, 'u has 1 NaN or inf values'),
     ({'y': np.r_[np.zeros(199), np.inf]}, 'y has 1 NaN or inf values'),
     ({'t': DT * np.arange(5), 'u': np.ones(5), 'y': np.ones(5)}, 'too short: 5 samples'),
-], ids=['nan-input', 'inf-output', 'short'])
+    ({'t': np.r_[DT * np.arange(100), np.nan, DT * np.arange(101, 200)]},
+     't has 1 NaN or inf values, the first at sample 100'),
+    ({'t': np.r_[DT * np.arange(199), np.inf]}, 't has 1 NaN or inf values'),
+    ({'t': np.r_[-np.inf, DT * np.arange(1, 200)]}, 't has 1 NaN or inf values'),
+    ({'t': np.r_[DT * np.arange(100), DT * np.arange(99, 199)]},
+     'sample times must increase strictly; sample 100 '),
+], ids=['nan-input', 'inf-output', 'short', 'nan-time', 'inf-last-time', 'inf-first-time',
+        'repeated-time'])
 def test_bad_recordings_are_refused(change, message):
     recording = {'t': DT * np.arange(200), 'u': np.ones(200), 'y': np.ones(200), **change}
     with pytest.raises(IdentificationError, match=message):
         check_recording(**recording)
+
+
+def test_huge_finite_values_are_accepted():
+    # their sum overflows to inf: the fast check must fall back, not refuse
+    u = np.full(200, 1e308)
+    t, checked_u, checked_y = check_recording(t=DT * np.arange(200), u=u, y=-u)
+    assert checked_u is not None and np.array_equal(checked_y, -u)
 
 
 def test_an_hour_at_1khz_segments_and_identifies():
@@ -189,3 +203,18 @@ def test_an_hour_at_1khz_segments_and_identifies():
     assert [segment.kind for segment in found] == [segment.kind for segment in block] * repeats
     assert len(steps.steps) == repeats and len(sweep.points) == 2 * repeats
     assert steps.log_slope.k == pytest.approx(168.29, rel=1e-3) and fit > 99.0
+
+
+@pytest.mark.parametrize('phase', [np.linspace(0.0, 2 * np.pi * 2.3, 3000),
+                                   np.linspace(0.0, 2 * np.pi * 40.0, 3000),
+                                   np.full(3000, 0.3)],
+                         ids=['two-cycles', 'many-cycles', 'constant-phase'])
+def test_sine_least_squares_equals_lstsq(phase):
+    # closed-form normal equations, or lstsq itself when sin and cos are collinear
+    rng = np.random.default_rng(6)
+    values = 0.7 * np.sin(phase + 0.4) + 1.5 + rng.normal(0.0, 0.01, phase.size)
+    basis = np.column_stack((np.sin(phase), np.cos(phase), np.ones_like(phase)))
+    expected, *_ = np.linalg.lstsq(basis, values, rcond=None)
+    a, b, offset, residual = segmentation._sine_least_squares(phase, values)
+    assert [a, b, offset] == pytest.approx(expected, rel=1e-9, abs=1e-12)
+    assert residual == pytest.approx(values - basis @ expected, abs=1e-12)

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from pms_ident.identification import (
-    IdentificationError, nrmse_fit, simulate_first_order, validate_model)
+    IdentificationError, nrmse_fit, simulate_first_order, validate_model, validation)
 from pms_sim.first_order import FirstOrderModel
 
 K, TAU = 168.29, 0.01017  # rad/s per V, s: SPEC §1 first-order approximation
@@ -38,6 +38,22 @@ def test_uneven_sample_times_and_initial_state():
     expected = _loop(t, u, K, TAU, initial=30.0)
     assert simulate_first_order(t=t, u=u, k=K, tau=TAU, initial=30.0) == pytest.approx(
         expected, abs=1e-9)
+
+
+@pytest.mark.parametrize('delay', [0.0, DT, 3 * DT, 2.4 * DT, 0.3 * DT, 0.5, 10.0],
+                         ids=['none', 'one-sample', 'whole-samples', 'fractional', 'sub-sample',
+                              'long', 'beyond-record'])
+@pytest.mark.parametrize('uneven', [False, True], ids=['even', 'uneven'])
+def test_delayed_sample_interval_is_the_searched_one(delay, uneven):
+    # the interval (t[j-1], t[j]] holding t - delay: j = i - lag when a lag is found
+    rng = np.random.default_rng(4)
+    t = (np.cumsum(rng.uniform(0.2 * DT, 1.8 * DT, 5000)) if uneven
+         else 1.8e9 + DT * np.arange(5000))  # epoch-like stamps: rounded intervals
+    lag = validation._constant_lag(t, t - delay)
+    searched = np.searchsorted(t, t - delay, side='left')
+    assert (lag is not None) == np.array_equal(
+        searched, np.maximum(np.arange(t.size) - (lag or 0), 0))
+    assert uneven or lag is not None or delay == DT  # even sampling: a lag (unless on edges)
 
 
 @pytest.mark.parametrize('delay', [0.0, 3 * DT, 2.4 * DT, 0.3 * DT],
@@ -111,3 +127,13 @@ def test_bad_recordings_are_refused(t, u, message):
 def test_bad_parameters_are_refused(tau, delay):
     with pytest.raises(IdentificationError, match='tau'):
         simulate_first_order(t=DT * np.arange(20), u=np.ones(20), k=K, tau=tau, delay=delay)
+
+
+@pytest.mark.parametrize('tau_samples', [0.5, 10.0, 1e3, 1e9],
+                         ids=['fast', 'lab', 'slow', 'almost-integrator'])
+def test_free_response_equals_one_running_sum(tau_samples):
+    # summed block by block and stopped at the underflow, yet the values of one cumsum
+    rng = np.random.default_rng(5)
+    a = np.exp(-rng.uniform(0.5, 1.5, 20000) / tau_samples)
+    expected = np.exp(np.cumsum(np.log(a)))
+    assert np.array_equal(validation.first_order_scan(a, np.zeros(a.size))[1], expected)

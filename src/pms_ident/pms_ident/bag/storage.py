@@ -152,46 +152,56 @@ class McapStorage:
         }
         self._channel_ids = {channel.topic: channel.id for channel in channels.values()}
 
-    def payload_table(self, topic: str) -> tuple[np.ndarray, np.ndarray] | None:
-        """Return (log times [ns], payloads as rows of a 2-D uint8 array) of ``topic``.
+    def payload_chunks(self, topic: str) -> Iterator[tuple[np.ndarray, np.ndarray] | None] | None:
+        """Yield per chunk (log times [ns], payloads as rows of a 2-D uint8 array) of ``topic``.
 
         Reads whole chunks and slices the message records out with numpy, with no Python
-        object per message -- for a topic whose messages all have one size (the driver's
-        joint_states). Returns None when that does not hold or the file has no summary
-        (use :meth:`messages` then). Rows are in file order.
+        object per message: records back to back (a chunk of that topic only) are a
+        strided view of the chunk, others are gathered. Yields None for a chunk whose
+        messages of ``topic`` differ in size; chunks without the topic are skipped.
+        Returns None when the file has no summary or lacks the topic (use
+        :meth:`messages` then). Chunks come in file order.
+
+        Raises
+        ------
+        BagError
+            A chunk is damaged (raised while iterating).
         """
         if self._messages is not None or topic not in self._channel_ids:
             return None
-        channel = self._channel_ids[topic]
-        times, rows, size = [], [], None
+        return self._payload_chunks(self._channel_ids[topic])
+
+    def _payload_chunks(self, channel: int) -> Iterator[tuple[np.ndarray, np.ndarray] | None]:
         try:
             for index in self._chunk_indexes:
                 records = self._chunk_records(index)
                 offsets, lengths = _message_records(records, channel)
                 if not offsets.size:
                     continue
-                if size is None:
-                    size = int(lengths[0])
-                if (lengths != size).any():
-                    return None
+                if (lengths != lengths[0]).any():
+                    yield None
+                    continue
+                # each record: opcode, length, channel, sequence, log time, publish time,
+                # payload
                 data = np.frombuffer(records, dtype=np.uint8)
-                header = offsets[:, None] + np.arange(9, 31)  # channel, sequence, times
-                times.append(data[header[:, 6:14]].copy().view('<u8').ravel())
-                rows.append(data[offsets[:, None] + np.arange(31, 9 + size)])
+                stride = 9 + int(lengths[0])
+                if offsets[-1] - offsets[0] == stride * (offsets.size - 1):
+                    block = data[offsets[0]:offsets[-1] + stride].reshape(-1, stride)
+                else:
+                    block = data[offsets[:, None] + np.arange(stride)]
+                yield (block[:, 15:23].copy().view('<u8').ravel().astype(np.int64),
+                       block[:, 31:])
         except _MCAP_ERRORS as exc:
             raise BagError(f'{self.path}: damaged chunk: {_one_line(exc)}') from None
-        if size is None:
-            return np.zeros(0, np.int64), np.zeros((0, 0), np.uint8)
-        return np.concatenate(times).astype(np.int64), np.concatenate(rows)
 
-    def _chunk_records(self, index) -> bytes:
+    def _chunk_records(self, index) -> bytes | memoryview:
         """Return the uncompressed records of the chunk that ``index`` points to."""
         self._stream.seek(index.chunk_start_offset)
-        raw = self._stream.read(index.chunk_length)
+        raw = memoryview(self._stream.read(index.chunk_length))  # slices without copies
         # opcode, record length, start, end, uncompressed size, crc, compression, records
         uncompressed_size, = struct.unpack_from('<Q', raw, 25)
         name_length, = struct.unpack_from('<I', raw, 37)
-        compression = raw[41:41 + name_length].decode()
+        compression = bytes(raw[41:41 + name_length]).decode()
         start = 41 + name_length + 8
         records = raw[start:start + struct.unpack_from('<Q', raw, start - 8)[0]]
         if compression == 'zstd':
@@ -367,7 +377,8 @@ def _chunk_messages(records: bytes, channels: dict[int, str]) -> list[BagMessage
     return messages
 
 
-def _message_records(records: bytes, channel: int) -> tuple[np.ndarray, np.ndarray]:
+def _message_records(records: bytes | memoryview,
+                     channel: int) -> tuple[np.ndarray, np.ndarray]:
     """Offsets and lengths of the Message records of ``channel`` in a chunk's records.
 
     A chunk of one topic and one message size is found in one vectorised check (a fixed
@@ -382,12 +393,11 @@ def _message_records(records: bytes, channel: int) -> tuple[np.ndarray, np.ndarr
         length = struct.unpack_from('<Q', records, first + 1)[0]
         stride = 9 + length
         if (total - first) % stride == 0:
-            offsets = np.arange(first, total, stride)
-            lengths = data[offsets[:, None] + np.arange(1, 9)].copy().view('<u8').ravel()
-            channels = data[offsets[:, None] + np.arange(9, 11)].copy().view('<u2').ravel()
-            if ((data[offsets] == _MESSAGE_OPCODE).all() and (lengths == length).all()
-                    and (channels == channel).all()):
-                return offsets, lengths
+            block = data[first:].reshape(-1, stride)
+            lengths = block[:, 1:9].copy().view('<u8').ravel()
+            if ((block[:, 0] == _MESSAGE_OPCODE).all() and (lengths == length).all()
+                    and (block[:, 9:11].copy().view('<u2') == channel).all()):
+                return np.arange(first, total, stride), lengths
     offsets, lengths, position = [], [], 0
     while position < total:
         length = struct.unpack_from('<Q', records, position + 1)[0]

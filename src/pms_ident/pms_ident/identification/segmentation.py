@@ -83,13 +83,20 @@ def check_recording(*, t: np.ndarray, u: np.ndarray, y: np.ndarray | None = None
     if lengths['t'] < MIN_SAMPLES:
         raise IdentificationError(
             f'too short: {lengths["t"]} samples, identification needs at least {MIN_SAMPLES}')
+    times = checked['t']
+    # fast path, one pass per array: a finite sum has no NaN or inf terms, and times that
+    # increase strictly between finite ends are finite; otherwise find what is wrong
+    with np.errstate(over='ignore'):
+        if (bool((times[1:] > times[:-1]).all()) and math.isfinite(times[0] + times[-1])
+                and all(math.isfinite(array.sum()) for name, array in checked.items()
+                        if name != 't')):
+            return times, checked['u'], checked.get('y')
     for name, array in checked.items():
         bad = np.flatnonzero(~np.isfinite(array))
         if bad.size:
             raise IdentificationError(
                 f'{name} has {bad.size} NaN or inf values, the first at sample {bad[0]}; '
                 'cut the recording or repair those samples')
-    times = checked['t']
     steps = np.diff(times)
     if not np.all(steps > 0.0):
         first = int(np.flatnonzero(steps <= 0.0)[0]) + 1
@@ -230,11 +237,18 @@ def _holds(t: np.ndarray, u: np.ndarray, *, min_hold: float,
     breaks = np.flatnonzero(np.abs(np.diff(u)) > tolerance) + 1
     firsts = np.concatenate(([0], breaks))
     stops = np.concatenate((breaks, [u.size]))
-    spread = np.maximum.reduceat(u, firsts) - np.minimum.reduceat(u, firsts)
     # the run of samples first..stop-1 spans (t[first-1], t[stop-1]]
     begins = t[np.maximum(firsts - 1, 0)]
-    lengths = t[stops - 1] - begins
-    keep = (spread <= tolerance) & (lengths >= min_hold)
+    long = (t[stops - 1] - begins) >= min_hold
+    firsts, stops = firsts[long], stops[long]
+    # the spread of the long runs only: reduce over [first, stop) and drop the gaps
+    # between them (the last reduction runs to the end of u)
+    bounds = np.column_stack((firsts, stops)).ravel()
+    if bounds.size and bounds[-1] == u.size:
+        bounds = bounds[:-1]
+    spread = (np.maximum.reduceat(u, bounds) - np.minimum.reduceat(u, bounds))[::2] \
+        if bounds.size else np.zeros(0)
+    keep = spread <= tolerance
     return list(zip(firsts[keep].tolist(), stops[keep].tolist()))
 
 
@@ -306,17 +320,53 @@ def _refine_frequency(times: np.ndarray, values: np.ndarray, frequency: float, *
     The search stays within a quarter of the spectral main lobe (1 / cycles), so it cannot
     jump to a side lobe.
     """
+    elapsed = times - times[0]
+
     def residual(candidate: float) -> float:
-        phase = candidate * (times - times[0])
-        basis = np.column_stack((np.sin(phase), np.cos(phase), np.ones_like(phase)))
-        _, rss, *_ = np.linalg.lstsq(basis, values, rcond=None)
-        return float(rss[0]) if rss.size else 0.0
+        remainder = _sine_least_squares(candidate * elapsed, values)[3]
+        return float(remainder @ remainder)
 
     width = frequency * min(0.02, 0.25 / cycles)
     solution = scipy.optimize.minimize_scalar(
         residual, bounds=(frequency - width, frequency + width), method='bounded',
         options={'xatol': 1e-10 * frequency})
     return float(solution.x)
+
+
+def _sine_least_squares(phase: np.ndarray, values: np.ndarray, *, residual: bool = True
+                        ) -> tuple[float, float, float, np.ndarray | None]:
+    """Fit values = a sin(phase) + b cos(phase) + offset; return a, b, offset, residual.
+
+    The offset is eliminated by centring, and the 2x2 normal equations of the centred sin
+    and cos are solved in closed form (well conditioned over a cycle or more; ``lstsq``
+    when sin and cos are nearly collinear over the samples). The residual is formed
+    directly (None unless ``residual``), so its sum of squares keeps full precision even
+    for a noise-free sine.
+    """
+    count = values.size
+    mean = float(values.sum()) / count
+    sine, cosine = np.sin(phase), np.cos(phase)
+    mean_sine, mean_cosine = float(sine.sum()) / count, float(cosine.sum()) / count
+    sine -= mean_sine
+    cosine -= mean_cosine
+    ss, cc, sc = float(sine @ sine), float(cosine @ cosine), float(sine @ cosine)
+    determinant = ss * cc - sc * sc
+    if not determinant > 1e-9 * ss * cc:
+        basis = np.column_stack((np.sin(phase), np.cos(phase), np.ones_like(phase)))
+        coefficients, *_ = np.linalg.lstsq(basis, values, rcond=None)
+        return (*(float(value) for value in coefficients), values - basis @ coefficients)
+    remainder = values - mean
+    sv, cv = float(sine @ remainder), float(cosine @ remainder)
+    a = (sv * cc - cv * sc) / determinant
+    b = (cv * ss - sv * sc) / determinant
+    offset = mean - a * mean_sine - b * mean_cosine
+    if not residual:
+        return a, b, offset, None
+    sine *= a
+    cosine *= b
+    remainder -= sine
+    remainder -= cosine
+    return a, b, offset, remainder
 
 
 def _phase_start(t: np.ndarray, u: np.ndarray, middle: np.ndarray, first: int, stop: int,
@@ -328,9 +378,8 @@ def _phase_start(t: np.ndarray, u: np.ndarray, middle: np.ndarray, first: int, s
     which then looks like the last sample of a hold at that level.
     """
     reference = float(t[first - 1])
-    phase = frequency * (middle[first:stop] - reference)
-    basis = np.column_stack((np.sin(phase), np.cos(phase), np.ones_like(phase)))
-    (a, b, _), *_ = np.linalg.lstsq(basis, u[first:stop], rcond=None)
+    a, b, _, _ = _sine_least_squares(frequency * (middle[first:stop] - reference),
+                                     u[first:stop], residual=False)
     interval = float(t[first] - t[first - 1])
     period = 2.0 * math.pi / frequency
     # A sin(w (m - reference) + phi) = A sin(w (m - dt/2 - start)) for start:
@@ -347,16 +396,13 @@ def _sine_segment(t: np.ndarray, u: np.ndarray, middle: np.ndarray, start: float
     span = slice(*np.searchsorted(t, [start, end], side='right'))
     if span.stop - span.start < 4:
         return None
-    phase = frequency * (middle[span] - start)
-    basis = np.column_stack((np.sin(phase), np.cos(phase), np.ones_like(phase)))
-    coefficients, *_ = np.linalg.lstsq(basis, u[span], rcond=None)
-    residual = u[span] - basis @ coefficients
-    spread = u[span] - u[span].mean()
+    values = u[span]
+    a, b, offset, residual = _sine_least_squares(frequency * (middle[span] - start), values)
+    spread = values - values.mean()
     if np.linalg.norm(residual) > (1.0 - _SINE_MIN_FIT / 100.0) * np.linalg.norm(spread):
         return None
-    return Segment(index=0, kind='sine', start=start, end=end,
-                   amplitude=float(math.hypot(coefficients[0], coefficients[1])),
-                   offset=float(coefficients[2]), frequency=float(frequency))
+    return Segment(index=0, kind='sine', start=start, end=end, amplitude=math.hypot(a, b),
+                   offset=offset, frequency=float(frequency))
 
 
 def _count_cycles(segment: Segment) -> Segment | None:

@@ -7,8 +7,8 @@ actual sample interval with the exact zero-order-hold solution
     x(t[k]) = a_k x(t[k-1]) + (1 - a_k) k u[k],   a_k = exp(-(t[k] - t[k-1]) / tau),
 
 and the dead time is honoured exactly by evaluating that piecewise-exponential solution at
-t - delay. The recurrence is solved with a vectorised doubling scan (log2 N array passes),
-so a one-hour 1 kHz recording takes well under a second.
+t - delay. The recurrence runs in compiled code (BLAS ``?tbsv``, see
+:func:`first_order_scan`), so a one-hour 1 kHz recording takes a fraction of a second.
 
 The fit figure is MATLAB ``compare``'s normalised root-mean-square error fit::
 
@@ -20,6 +20,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+from scipy.linalg.blas import dtbsv as _tbsv
 
 from pms_ident.identification.errors import IdentificationError
 from pms_ident.identification.segmentation import check_recording
@@ -28,8 +29,8 @@ from pms_sim.first_order import FirstOrderModel
 __all__ = ['ValidationResult', 'first_order_scan', 'simulate_first_order', 'nrmse_fit',
            'validate_model']
 
-#: A product of decay factors below this no longer changes a double's sum.
-_NEGLIGIBLE = 2.0 ** -60
+#: Below this, exp() of a double is exactly 0.
+_UNDERFLOW = -746.0
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -72,10 +73,11 @@ class ValidationResult:
 def first_order_scan(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Solve x[i] = a[i] x[i-1] + b[i] (x[-1] = 0) and the products P[i] = a[0] ... a[i].
 
-    A vectorised doubling scan: pass j composes each element with the one 2^j before it,
-    so log2 N array passes solve it; it stops early once every product of 2^j factors
-    is below 2^-60 (older terms no longer change a double), so a record many time
-    constants long takes about log2(60 tau / dt) passes.
+    The recurrence runs in compiled code, one pass: it is the unit lower-bidiagonal system
+    x[i] - a[i] x[i-1] = b[i], solved by forward substitution (BLAS ``?tbsv``) -- the
+    recurrence itself, in its order. The products are ``exp(cumsum(log a))`` (a running
+    product would crawl through subnormal numbers), summed only until they underflow to
+    0: the rest are 0.
 
     Parameters
     ----------
@@ -88,43 +90,91 @@ def first_order_scan(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarr
     -------
     x, products : numpy.ndarray
         The solution and the prefix products of ``a``.
+
+    Examples
+    --------
+    >>> x, products = first_order_scan(np.array([0.5, 0.5, 0.5]), np.array([1.0, 1.0, 1.0]))
+    >>> x.tolist(), products.round(12).tolist()
+    ([1.0, 1.5, 1.75], [0.5, 0.25, 0.125])
     """
+    a = np.asarray(a, dtype=float)
     x = np.array(b, dtype=float)
-    free = np.array(a, dtype=float)
-    shift = 1
-    while shift < x.size:
-        x[shift:] += free[shift:] * x[:-shift]
-        free[shift:] *= free[:-shift]
-        if free[shift:].max(initial=0.0) < _NEGLIGIBLE:
-            # products over 2^j samples are negligible: later passes change nothing, but
-            # the products still need their full length for the free response
-            free = np.exp(np.cumsum(np.log(np.maximum(a, 1e-300))))
-            break
-        shift *= 2
-    return x, free
+    if x.size > 1:
+        band = np.empty((2, x.size), order='F')  # the band: unit diagonal, then -a
+        band[0] = 1.0
+        np.negative(a[1:], out=band[1, :-1])
+        band[1, -1] = 0.0
+        x = _tbsv(1, band, x, lower=1, diag=1, overwrite_x=1)
+    return x, _prefix_products(a)
+
+
+def _prefix_products(a: np.ndarray) -> np.ndarray:
+    """Return exp(cumsum(log a)) (a >= 1e-300 taken), stopping once it underflows to 0.
+
+    The running sum is continued block by block (doubling blocks), in the order
+    ``numpy.cumsum`` adds, so the values are those of one cumsum over all of ``a``.
+    """
+    products = np.zeros(a.size)
+    start, total, size = 0, 0.0, 4096
+    while start < a.size:
+        stop = min(start + size, a.size)
+        sums = np.cumsum(np.concatenate(([total], np.log(np.maximum(a[start:stop], 1e-300)))))
+        np.exp(sums[1:], out=products[start:stop])
+        total = float(sums[-1])
+        start, size = stop, 2 * size
+        if total < _UNDERFLOW and start < a.size and a[start:].max() <= 1.0:
+            break  # later sums only fall: their exp is 0
+    return products
 
 
 def _responses(t: np.ndarray, u: np.ndarray, *, k: float, tau: float,
                delay: float) -> tuple[np.ndarray, np.ndarray]:
     """Return the forced response (zero initial state) and the free response to a unit one."""
-    a = np.exp(-np.diff(t) / tau)
+    a = np.empty(t.size)
+    a[0] = 1.0
+    np.exp(np.diff(t) / -tau, out=a[1:])
+    b = np.empty(t.size)
+    b[0] = 0.0
+    np.multiply(np.subtract(1.0, a[1:], out=b[1:]) * k, u[1:], out=b[1:])
     # prefix compositions of x[i] = a[i] x[i-1] + b[i]: x[i] = free[i] x[0] + forced[i]
-    forced, free = first_order_scan(np.concatenate(([1.0], a)),
-                                    np.concatenate(([0.0], (1.0 - a) * k * u[1:])))
+    forced, free = first_order_scan(a, b)
     if delay == 0.0:
         return forced, free
     # the delayed output is the undelayed one at t - delay: find the sample interval
-    # (t[j-1], t[j]] holding each t - delay and decay from t[j-1] with u[j] held
+    # (t[j-1], t[j]] holding each t - delay and decay from t[j-1] with u[j] held;
+    # before the record (j = 0) the output is the initial state
     shifted = t - delay
-    j = np.searchsorted(t, shifted, side='left')
-    before = j == 0
-    j = np.maximum(j, 1)
-    decay = np.exp(-(shifted - t[j - 1]) / tau)
-    delayed_forced = decay * forced[j - 1] + (1.0 - decay) * k * u[j]
-    delayed_free = decay * free[j - 1]
-    delayed_forced[before] = 0.0
-    delayed_free[before] = 1.0
+    lag = _constant_lag(t, shifted)
+    if lag is not None:  # j = i - lag: slices
+        after = slice(lag + 1, t.size)
+        previous, held_at = slice(0, t.size - lag - 1), slice(1, t.size - lag)
+    else:
+        j = np.searchsorted(t, shifted, side='left')
+        after = np.flatnonzero(j)
+        held_at = j[after]
+        previous = held_at - 1
+    decay = np.exp(-(shifted[after] - t[previous]) / tau)
+    delayed_forced = np.zeros(t.size)
+    delayed_forced[after] = decay * forced[previous] + (1.0 - decay) * k * u[held_at]
+    delayed_free = np.ones(t.size)
+    delayed_free[after] = decay * free[previous]
     return delayed_forced, delayed_free
+
+
+def _constant_lag(t: np.ndarray, shifted: np.ndarray) -> int | None:
+    """Return L when ``numpy.searchsorted(t, shifted, side='left')`` is max(i - L, 0).
+
+    That is so for (nearly) even sampling and ``shifted = t - delay``: each shifted[i]
+    lies in (t[i-L-1], t[i-L]] (or at most t[0] for the first L + 1 samples), checked with
+    slices of t. None when any does not.
+    """
+    size = t.size
+    lag = size - 1 - int(np.searchsorted(t, shifted[-1], side='left'))
+    later = shifted[lag + 1:]
+    if (bool((shifted[:lag + 1] <= t[0]).all()) and bool((t[:size - lag - 1] < later).all())
+            and bool((later <= t[1:size - lag]).all())):
+        return lag
+    return None
 
 
 def simulate_first_order(*, t: np.ndarray, u: np.ndarray, k: float, tau: float,
