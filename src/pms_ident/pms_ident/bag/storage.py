@@ -222,7 +222,9 @@ class McapStorage:
             for index in self._chunk_indexes:
                 if channels.keys() & index.message_index_offsets.keys() \
                         or not index.message_index_offsets:
-                    yield from _chunk_messages(self._chunk_records(index), channels)
+                    # bytes, so that each payload is bytes (an uncompressed chunk's
+                    # records are a memoryview of the file's)
+                    yield from _chunk_messages(bytes(self._chunk_records(index)), channels)
         except _MCAP_ERRORS as exc:
             raise BagError(f'{self.path}: damaged chunk: {_one_line(exc)}') from None
 
