@@ -5,9 +5,10 @@ Prints, each as the median of ``--runs`` runs:
   (SingleThreadedExecutor and EventsExecutor);
 - lockstep steps per second of the driver (1 kHz, ideal preset) answered by one process,
   its real-time factor, and its ratio to the floor;
-- the same for the lab's closed loop: the driver and the velocity controller, and with the
-  recorder too (the driver's own ``rate_hz_achieved`` from /diagnostics, median over the
-  run, so the probe adds no joint_states reader);
+- the same for the lab's closed loop: the driver and the velocity controller, with the
+  recorder too, and with an experiment driving the controller's setpoint as well (the
+  driver's own ``rate_hz_achieved`` from /diagnostics, median over the run, so the probe
+  adds no joint_states reader);
 - realtime tick jitter at 500 Hz and 1 kHz from the joint_states stamps (p50/p99/max of
   |interval - period|) and the driver's overrun count;
 - the same at 1 kHz while another process floods voltage_command at up to 50 k/s, and the
@@ -211,21 +212,41 @@ def lockstep_rate(domain, count):
         _stop(driver)
 
 
-def lockstep_system_rate(domain, seconds, *, recorder):
-    """Lockstep steps per second of driver + velocity controller (+ recorder) at 1 kHz."""
+#: The lab's setpoint sinusoid on the velocity controller (Q13), long enough for a run.
+SETPOINT_SINE = {'target': 'velocity_setpoint', 'target_readers': 2, 'sequence': ['sine'],
+                 'initial_rest': 0.0, 'final_rest': 0.0, 'sine.amplitude': 10.0,
+                 'sine.offset': 20.0, 'sine.start_frequency': 10.0, 'sine.stop_frequency': 10.0,
+                 'sine.per_decade': 1, 'sine.settle_cycles': 0, 'sine.measured_cycles': 500,
+                 'sine.min_settle_time': 0.0, 'sine.min_measured_time': 0.0, 'sine.rest': 0.0}
+
+
+def lockstep_system_rate(domain, seconds, *, recorder, experiment=False):
+    """Lockstep steps per second of driver + velocity controller (+ recorder, + experiment).
+
+    At 1 kHz; the experiment drives the controller's setpoint (:data:`SETPOINT_SINE`), as in
+    the lab's closed-loop sinusoids.
+    """
     from diagnostic_msgs.msg import DiagnosticArray
     from pms_driver.processes import executable_path, ros_arguments
     driver = _driver(domain, {'time_mode': 'lockstep', 'preset': 'ideal', 'rate_hz': 1000.0,
-                              'lockstep_subscribers': 2 if recorder else 1})
+                              'lockstep_subscribers': 1 + recorder + experiment})
     nodes = [subprocess.Popen(
         [str(executable_path('pms_controllers', 'velocity_controller')),
          *ros_arguments(parameters={'sample_period': 0.001, 'setpoint': 20.0})],
         env=_env(domain), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    if experiment:
+        nodes.append(subprocess.Popen(
+            [str(executable_path('pms_ident', 'experiment')),
+             *ros_arguments(parameters=SETPOINT_SINE)],
+            env=_env(domain), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
     with tempfile.TemporaryDirectory() as directory:
         if recorder:
+            # with the experiment, what the lab records (its setpoints too)
+            topics = {'topics': ['joint_states', 'voltage_command', 'experiment/segments',
+                                 'velocity_setpoint']} if experiment else {}
             nodes.append(subprocess.Popen(
                 [str(executable_path('pms_ident', 'recorder')),
-                 *ros_arguments(parameters={'output': f'{directory}/bag'})],
+                 *ros_arguments(parameters={'output': f'{directory}/bag', **topics})],
                 env=_env(domain), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         try:
             rclpy, context, node, executor = _probe(domain, 'events')
@@ -456,14 +477,15 @@ def flood_report(args):
 
 
 def lockstep_report(args, floor):
-    """Print lockstep RTF of driver + controller (+ recorder) and its ratio to ``floor``."""
-    for recorder in (False, True):
+    """Print lockstep RTF of driver + controller (+ recorder, + experiment), ratio to ``floor``."""
+    for recorder, experiment in ((False, False), (True, False), (True, True)):
         rate = statistics.median(lockstep_system_rate(args.domain, args.lockstep_seconds,
-                                                      recorder=recorder)
+                                                      recorder=recorder, experiment=experiment)
                                  for _ in range(args.runs))
-        print(f'lockstep 1 kHz driver + velocity controller{" + recorder" if recorder else ""}'
-              f': {rate:.0f} steps/s = real-time factor {rate / 1000:.2f}; ratio to the '
-              f'EventsExecutor floor {rate / floor:.2f} (median of {args.runs} runs)')
+        parts = ' + recorder' * recorder + ' + experiment (setpoint sine)' * experiment
+        print(f'lockstep 1 kHz driver + velocity controller{parts}: {rate:.0f} steps/s = '
+              f'real-time factor {rate / 1000:.2f}; ratio to the EventsExecutor floor '
+              f'{rate / floor:.2f} (median of {args.runs} runs)')
 
 
 def latency_report(args):
