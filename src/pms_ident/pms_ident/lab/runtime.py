@@ -161,8 +161,16 @@ class Monitor:
             self.spin_once()
 
     def spin_once(self, timeout: float = 0.05) -> None:
-        """Process pending messages."""
+        """Wait up to ``timeout`` [s] for a message, then process every one queued.
+
+        One callback per call would let a lockstep driver run far ahead of the monitor: a
+        step experiment would run on for seconds after its end, its bag many times longer.
+        """
+        handled = self._handled
         self.executor.spin_once(timeout_sec=timeout)
+        while self._handled != handled:
+            handled = self._handled
+            self.executor.spin_once(timeout_sec=0.0)
 
     def call_trigger(self, service: str, *, timeout: float = 60.0) -> tuple[bool, str]:
         """Call a std_srvs/Trigger service; return (success, message)."""

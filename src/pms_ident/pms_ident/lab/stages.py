@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import shutil
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -135,7 +136,8 @@ def closed_loop_stages(options: LabOptions, runs: dict[str, dict[str, Any]], *, 
     Up to ``jobs`` at once. One at a time, each runs in the lab's domain with its
     ``monitor``; several at once (lockstep only: one rig runs one experiment), each runs in
     a ROS domain of its own, reserved like the lab's (:data:`LAB_DOMAINS`), with a monitor of
-    its own, so their topics never meet and the results are those of one at a time.
+    its own, so their topics never meet and the results are those of one at a time; a run
+    that is done stops in a thread of its own meanwhile.
 
     Returns
     -------
@@ -144,28 +146,42 @@ def closed_loop_stages(options: LabOptions, runs: dict[str, dict[str, Any]], *, 
     """
     pending = list(runs.items())
     running: list[tuple[ClosedLoopRun, contextlib.ExitStack]] = []
+    stopping: list[threading.Thread] = []
     bags = {}
-    with contextlib.ExitStack() as everything:
+    try:
         while pending or running:
             while pending and len(running) < jobs:
                 name, kwargs = pending.pop(0)
                 own = contextlib.ExitStack()
-                everything.callback(own.close)
-                run_env, run_monitor = env, monitor
-                if jobs > 1:
-                    domain = own.enter_context(reserve_domain(first=LAB_DOMAINS[0],
-                                                              last=LAB_DOMAINS[1]))
-                    run_env = {**env, 'ROS_DOMAIN_ID': str(domain)}
-                    run_monitor = Monitor(domain, namespace=options.namespace,
-                                          name=f'lab_monitor_{name}')
-                    own.callback(run_monitor.close)
-                run = ClosedLoopRun(options, name, env=run_env, monitor=run_monitor,
-                                    lines=jobs > 1, **kwargs)
-                own.callback(run.close)
+                try:
+                    run_env, run_monitor = env, monitor
+                    if jobs > 1:
+                        domain = own.enter_context(reserve_domain(first=LAB_DOMAINS[0],
+                                                                  last=LAB_DOMAINS[1]))
+                        run_env = {**env, 'ROS_DOMAIN_ID': str(domain)}
+                        run_monitor = Monitor(domain, namespace=options.namespace,
+                                              name=f'lab_monitor_{name}')
+                        own.callback(run_monitor.close)
+                    run = ClosedLoopRun(options, name, env=run_env, monitor=run_monitor,
+                                        lines=jobs > 1, **kwargs)
+                    own.callback(run.close)
+                except BaseException:
+                    own.close()
+                    raise
                 running.append((run, own))
             for run, own in list(running):
-                if run.poll(timeout=0.05 / len(running)):
+                if not run.poll(timeout=0.05 / len(running)):
+                    continue
+                running.remove((run, own))
+                bags[run.name] = run.bag
+                if jobs == 1:  # the next run takes this domain: stopped first
                     own.close()
-                    bags[run.name] = run.bag
-                    running.remove((run, own))
+                else:  # on a domain of its own: it stops while the others run on
+                    stopping.append(threading.Thread(target=own.close, name=f'stop {run.name}'))
+                    stopping[-1].start()
+    finally:
+        for thread in stopping:
+            thread.join()
+        for _, own in running:
+            own.close()
     return {name: bags[name] for name in runs}
