@@ -139,8 +139,7 @@ from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension, MultiA
 
 from pms_controllers.pid import ANTIWINDUP_STRATEGIES, GapLimits, Pid, PidGains, PidState
 from pms_driver import interface
-from pms_driver.node_tools import Param, ParameterBinding
-from pms_driver.scheduling import raise_priority
+from pms_driver.node_tools import LOOP_PRIORITY, Param, ParameterBinding, take_loop_priority
 
 __all__ = ['GAIN_PARAMETERS', 'STATE_FIELDS', 'SETPOINT_SYNC_PERIOD', 'Loop', 'ControllerNode',
            'controller_params', 'gains_from']
@@ -225,10 +224,7 @@ def controller_params(loop: Loop) -> tuple[Param, ...]:
               'sample periods of error per sample [sample periods]', limits=(1.0, 1000.0)),
         Param('max_gap_periods', 10.0, 'a sample interval longer than this is a gap: integral '
               'frozen, derivative restarted, counted [sample periods]', limits=(1.0, 1e6)),
-        Param('realtime_priority', 40, "SCHED_FIFO priority of every thread of the node's "
-              'process (run as an executable) where the system permits it, else normal '
-              "scheduling; below the driver's, 0 = always normal [1]", limits=(0, 99),
-              read_only=True),
+        LOOP_PRIORITY,
     )
 
 
@@ -335,8 +331,7 @@ class ControllerNode(Node):
 
     def on_run(self) -> None:
         """Ask for realtime priority for the whole process (called by ``run_node``)."""
-        scheduling = raise_priority(self._params['realtime_priority'], whole_process=True)
-        self.get_logger().info(f'scheduling: {scheduling}')
+        take_loop_priority(self, self._params['realtime_priority'])
 
     # ---- parameters --------------------------------------------------------------------
     @staticmethod

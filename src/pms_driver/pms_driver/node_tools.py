@@ -37,9 +37,11 @@ from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
-__all__ = ['Param', 'ParameterBinding', 'StartupError', 'UsageError', 'MessageInfoCallback',
-           'call_service', 'default_to_local_discovery', 'FAST_HEARTBEAT_PROFILE',
-           'default_to_fast_heartbeat', 'parameter_files',
+from pms_driver.scheduling import raise_priority
+
+__all__ = ['Param', 'LOOP_PRIORITY', 'take_loop_priority', 'ParameterBinding', 'StartupError',
+           'UsageError', 'MessageInfoCallback', 'call_service', 'default_to_local_discovery',
+           'FAST_HEARTBEAT_PROFILE', 'default_to_fast_heartbeat', 'parameter_files',
            'check_parameter_file', 'run_node']
 
 #: Exit code of a node whose command line or parameter file is unusable (as argparse's).
@@ -255,6 +257,24 @@ class Param:
         if self.choices and value not in self.choices:
             return f'{self.name} must be one of {", ".join(self.choices)}, got {value!r}'
         return None
+
+
+#: ``realtime_priority`` of the nodes that answer samples beside the driver (controllers,
+#: experiment): see :func:`take_loop_priority`.
+LOOP_PRIORITY = Param(
+    'realtime_priority', 40, "SCHED_FIFO priority of every thread of the node's process (run "
+    'as an executable) where the system permits it, else normal scheduling; below the '
+    "driver's, 0 = always normal [1]", limits=(0, 99), read_only=True)
+
+
+def take_loop_priority(node: Node, priority: int) -> None:
+    """Raise every thread of the process to SCHED_FIFO ``priority`` (0: none) and log it.
+
+    The ``on_run`` of a node that answers samples (called by :func:`run_node`, so not when a
+    test builds the node in-process): a loaded machine then does not hold its answer back,
+    nor let it fall behind the other nodes of the loop (:mod:`pms_driver.scheduling`).
+    """
+    node.get_logger().info(f'scheduling: {raise_priority(priority, whole_process=True)}')
 
 
 class ParameterBinding:

@@ -29,8 +29,9 @@ interrupted). :func:`pms_driver.node_tools.run_node` keeps the context valid unt
 
 Parameters (read-only: a program is fixed once it runs): ``program_file`` (a YAML file, see
 :func:`pms_ident.excitation.load_program`; its values become the defaults of the program
-parameters, which ``-p`` still overrides), ``target``, ``target_readers`` and the program
-parameters of
+parameters, which ``-p`` still overrides), ``target``, ``target_readers``,
+``realtime_priority`` (as a controller's: the program's answers are part of the loop) and
+the program parameters of
 :mod:`pms_ident.excitation` (``sequence``, ``initial_rest``, ``final_rest``, ``step.*``,
 ``sine.*``, ``chirp.*``, ``prbs.*``). The defaults are the lab program
 (``config/lab_experiments.yaml``).
@@ -49,7 +50,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, String
 
 from pms_driver import interface
-from pms_driver.node_tools import Param, ParameterBinding, StartupError, run_node
+from pms_driver.node_tools import (
+    LOOP_PRIORITY, Param, ParameterBinding, StartupError, run_node, take_loop_priority)
 from pms_ident.excitation import (
     PARAMETER_DESCRIPTIONS, TARGETS, Program, ProgramError, ProgramRunner, describe,
     load_program)
@@ -123,7 +125,8 @@ class ExperimentNode(Node):
                       choices=tuple(TARGETS), read_only=True),
                 Param('target_readers', 1, 'subscribers of the target to wait for before the '
                       'program starts, e.g. 2 for a controller and a recorder [1]',
-                      limits=(1, 100), read_only=True)))
+                      limits=(1, 100), read_only=True),
+                LOOP_PRIORITY))
             source, target = setup['program_file'], setup['target']
             limit, unit = TARGETS[target]
             defaults = load_program(source, limit=limit) if source else Program(limit=limit)
@@ -138,6 +141,7 @@ class ExperimentNode(Node):
         self._command_pub = self.create_publisher(Float64, target, interface.COMMAND_QOS)
         self._marks_pub = self.create_publisher(String, SEGMENTS_TOPIC, SEGMENTS_QOS)
         self._target_readers = setup['target_readers']
+        self._priority = setup['realtime_priority']
         self._last_command: float | None = None
         self._zero_sent_at: float | None = None
         self._waiting_since = time.monotonic()
@@ -147,6 +151,10 @@ class ExperimentNode(Node):
             f'program{" from " + source if source else ""}: {self._runner.count} segments, '
             f'{program.duration:.4g} s planned ({", ".join(program.sequence)}); waiting for '
             f'{self._target_readers} reader(s) of {self._command_pub.topic_name}')
+
+    def on_run(self) -> None:
+        """Ask for realtime priority for the whole process (called by ``run_node``)."""
+        take_loop_priority(self, self._priority)
 
     def _on_sample(self, msg: JointState) -> None:
         if self.exit_code is None:
