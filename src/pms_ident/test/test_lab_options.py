@@ -34,9 +34,12 @@ def test_a_bad_ros_domain_id_is_refused(value):
         environment_domain({'ROS_DOMAIN_ID': value})
 
 
-@pytest.mark.parametrize('argv, words', [(['--domain', '102'], '--domain'),
-                                         (['--namespace', '/rig-2'], 'namespace')],
-                         ids=['domain-out-of-range', 'bad-namespace'])
+@pytest.mark.parametrize('argv, words', [
+    (['--domain', '102'], '--domain'), (['--namespace', '/rig-2'], 'namespace'),
+    (['--jobs', '7'], '--jobs'), (['--jobs', '2', '--live'], 'one domain'),
+    (['--jobs', '2', '--backend', 'serial', '--serial-port', '/dev/null'], 'one experiment')],
+    ids=['domain-out-of-range', 'bad-namespace', 'jobs-out-of-range', 'jobs-with-live',
+         'jobs-on-a-rig'])
 def test_bad_rig_options_stop_the_lab_with_one_usage_line(capsys, argv, words):
     with pytest.raises(SystemExit) as stopped:
         main(argv)
