@@ -212,6 +212,9 @@ def lockstep_rate(domain, count):
         _stop(driver)
 
 
+#: The answering nodes at normal priority, as the lab runs them in lockstep
+#: (:meth:`pms_ident.lab.options.LabOptions.loop_parameters`).
+LOCKSTEP_PRIORITY = {'realtime_priority': 0}
 #: The lab's setpoint sinusoid on the velocity controller (Q13), long enough for a run.
 SETPOINT_SINE = {'target': 'velocity_setpoint', 'target_readers': 2, 'sequence': ['sine'],
                  'initial_rest': 0.0, 'final_rest': 0.0, 'sine.amplitude': 10.0,
@@ -232,12 +235,13 @@ def lockstep_system_rate(domain, seconds, *, recorder, experiment=False):
                               'lockstep_subscribers': 1 + recorder + experiment})
     nodes = [subprocess.Popen(
         [str(executable_path('pms_controllers', 'velocity_controller')),
-         *ros_arguments(parameters={'sample_period': 0.001, 'setpoint': 20.0})],
+         *ros_arguments(parameters={'sample_period': 0.001, 'setpoint': 20.0,
+                                    **LOCKSTEP_PRIORITY})],
         env=_env(domain), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
     if experiment:
         nodes.append(subprocess.Popen(
             [str(executable_path('pms_ident', 'experiment')),
-             *ros_arguments(parameters=SETPOINT_SINE)],
+             *ros_arguments(parameters={**SETPOINT_SINE, **LOCKSTEP_PRIORITY})],
             env=_env(domain), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
     with tempfile.TemporaryDirectory() as directory:
         if recorder:

@@ -76,6 +76,15 @@ class LabOptions:
         """Simulation runs in lockstep; hardware in real time."""
         return self.backend == 'sim'
 
+    def loop_parameters(self) -> dict[str, Any]:
+        """Return the parameters of the nodes that answer samples (controller, experiment).
+
+        In lockstep no deadline is at stake, and SCHED_FIFO nodes would starve the driver
+        and the recorder, which run at normal priority (two FIFO answerers on 2 cores
+        halved the lockstep rate): the lab runs them at normal priority there.
+        """
+        return {'realtime_priority': 0} if self.lockstep else {}
+
     def driver_parameters(self, *, subscribers: int) -> dict[str, Any]:
         """Return the driver's parameters for a stage with ``subscribers`` joint_states readers."""
         params: dict[str, Any] = {'backend': self.backend, 'rate_hz': float(self.rate_hz),

@@ -47,7 +47,8 @@ def open_loop_stage(options: LabOptions, *, env: dict, monitor: Monitor) -> dict
             ('pms_ident', 'identifier', {'parameters': {
                 'output_dir': str(identifier_dir), 'validation_amplitude': 2.5}})],
             actors=[('pms_ident', 'experiment', {'parameters': {
-                'program_file': str(program), 'target_readers': TARGET_READERS}})])
+                'program_file': str(program), 'target_readers': TARGET_READERS,
+                **options.loop_parameters()}})])
         progress = Progress('Q5-Q9 steps and sine sweep', load_program(program).duration)
         wait_for_exit(experiment, current, monitor, progress, timeout=1200.0)
         current.stop_driver()  # its last samples reach the identifier before it is asked
@@ -76,11 +77,12 @@ class ClosedLoopRun:
         self.monitor = monitor
         actors = [('pms_controllers', f'{loop}_controller', {
             'parameter_files': [params_file],
-            'parameters': {'sample_period': 1.0 / options.rate_hz, **overrides}})]
+            'parameters': {'sample_period': 1.0 / options.rate_hz,
+                           **options.loop_parameters(), **overrides}})]
         if program is not None:
             actors.append(('pms_ident', 'experiment', {'parameters': {
                 'program_file': str(program), 'target': f'{loop}_setpoint',
-                'target_readers': TARGET_READERS}}))
+                'target_readers': TARGET_READERS, **options.loop_parameters()}}))
             duration = load_program(program, limit=TARGETS[f'{loop}_setpoint'][0]).duration
         self.duration = duration
         self._stack = contextlib.ExitStack()
