@@ -37,19 +37,23 @@ def assert_no_survivors(process):
         os.killpg(process.pid, 0)
 
 
+def lab_output(process, *, timeout=600):
+    """Wait for a lab to end and return its output; SIGKILL its session after ``timeout``."""
+    try:
+        return process.communicate(timeout=timeout)[0]
+    finally:
+        if process.poll() is None:
+            os.killpg(process.pid, signal.SIGKILL)
+            process.wait()
+
+
 @pytest.fixture(scope='module')
 def quick_lab(tmp_path_factory):
     directory = tmp_path_factory.mktemp('lab')
     env = {**os.environ, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
     process = run_lab(['--quick', '--output', str(directory / 'report')], env=env,
                       cwd=directory)
-    try:
-        output, _ = process.communicate(timeout=600)
-    finally:
-        if process.poll() is None:
-            os.killpg(process.pid, signal.SIGKILL)
-            process.wait()
-    return process, output, directory / 'report'
+    return process, lab_output(process), directory / 'report'
 
 
 def test_lab_writes_a_complete_report(quick_lab):
@@ -227,12 +231,7 @@ def test_results_do_not_depend_on_how_many_experiments_run_at_once(quick_lab, tm
     env = {**os.environ, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
     again = run_lab(['--quick', '--jobs', '1', '--output', str(tmp_path / 'report')], env=env,
                     cwd=tmp_path)
-    try:
-        second, _ = again.communicate(timeout=600)
-    finally:
-        if again.poll() is None:
-            os.killpg(again.pid, signal.SIGKILL)
-            again.wait()
+    second = lab_output(again)
     assert again.returncode == 0, second
     assert '3 closed-loop experiments at once' in output
     first = dict(_numbers(json.loads((report / 'results.json').read_text())))
