@@ -235,7 +235,9 @@ def test_identification_through_the_serial_bridge_finds_the_emulated_motor(
     (least squares with a delay; the fitted delays take the electrical pole and the
     realtime latency).
     """
-    emulator = Emulator(tmp_path, '--preset', 'ideal')
+    # the emulator stands in for the rig's microcontroller, which the host's SCHED_FIFO
+    # driver and experiment cannot starve: at normal priority it missed samples in CI
+    emulator = Emulator(tmp_path, '--preset', 'ideal', '--realtime-priority', '60')
     try:
         listener = Listener(ros_node)
         output = tmp_path / 'identifier'
