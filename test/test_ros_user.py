@@ -20,6 +20,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import JointState
 
 from pms_driver import interface
+from pms_driver.node_tools import default_to_fast_heartbeat
 from pms_driver.processes import NodeProcess, ros_arguments
 
 from ros_helpers import RECORDING_QOS, Listener, TopicRecorder
@@ -132,6 +133,33 @@ def test_a_lockstep_driver_alone_says_what_it_waits_for(launch, ros_node):
     Listener(ros_node)  # one reader: the report follows the count
     ros_node.spin_until(lambda: '(1 now) before sample 0' in driver.log_path.read_text(),
                         timeout=30.0, message='the report with one reader')
+
+
+def test_fast_dds_reads_the_profile_where_the_nodes_put_it(ros_env, ros_node, tmp_path):
+    # A profile file under a name this Fast DDS does not read is ignored without a word:
+    # Jazzy's 2.x reads FASTRTPS_DEFAULT_PROFILES_FILE, not Fast DDS 3's FASTDDS_... So the
+    # file is put where default_to_fast_heartbeat puts the heartbeat profile, with a
+    # deadline no node asks for, and the driver's joint_states writer must have it.
+    profile = tmp_path / 'deadline.xml'
+    profile.write_text(
+        '<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">'
+        '<data_writer profile_name="test" is_default_profile="true"><qos><deadline><period>'
+        '<sec>1234</sec><nanosec>0</nanosec></period></deadline></qos></data_writer>'
+        '</profiles>')
+    chosen = {}
+    assert default_to_fast_heartbeat(chosen) is not None
+    env = {key: value for key, value in ros_env.items() if key not in chosen}
+    env.update({key: str(profile) for key in chosen})
+    driver = NodeProcess('pms_driver', 'driver', [], env=env,
+                         log_path=tmp_path / 'driver.log')
+    try:
+        topic = '/' + interface.JOINT_STATES
+        ros_node.spin_until(lambda: ros_node.node.get_publishers_info_by_topic(topic),
+                            timeout=30.0, message="the driver's joint_states writer")
+        info, = ros_node.node.get_publishers_info_by_topic(topic)
+        assert info.qos_profile.deadline.nanoseconds == 1234 * 10**9
+    finally:
+        driver.stop(timeout=10.0)
 
 
 def test_a_lockstep_driver_left_without_answers_says_it_steps_on_its_timeout(launch, ros_node):

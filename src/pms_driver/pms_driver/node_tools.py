@@ -108,10 +108,11 @@ def default_to_local_discovery(environ: dict = os.environ) -> str:
 
 #: Fast DDS profile shipped with this package: reliable writers' heartbeat every 50 ms.
 FAST_HEARTBEAT_PROFILE = Path(__file__).with_name('fastdds_heartbeat.xml')
-#: What tells Fast DDS of a profile file: the variables, and the files it reads from the
-#: working directory when neither is set.
-_PROFILE_VARIABLES = ('FASTDDS_DEFAULT_PROFILES_FILE', 'FASTRTPS_DEFAULT_PROFILES_FILE')
-_PROFILE_FILES = ('DEFAULT_FASTDDS_PROFILES.xml', 'DEFAULT_FASTRTPS_PROFILES.xml')
+#: What tells Fast DDS of a profile file: the variable (Jazzy's Fast DDS 2.x reads
+#: FASTRTPS_DEFAULT_PROFILES_FILE, Fast DDS 3 renamed it FASTDDS_DEFAULT_PROFILES_FILE), and
+#: the file it reads from the working directory when the variable is not set.
+_PROFILE_VARIABLES = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE')
+_PROFILE_FILES = ('DEFAULT_FASTRTPS_PROFILES.xml', 'DEFAULT_FASTDDS_PROFILES.xml')
 
 
 def default_to_fast_heartbeat(environ: dict = os.environ) -> str | None:
@@ -122,7 +123,8 @@ def default_to_fast_heartbeat(environ: dict = os.environ) -> str | None:
     for up to 3 s on a command lost on a loaded machine, a lockstep driver waits 3 s for
     sample 0's acknowledgement, and a stopping driver waits for its readers as long. So,
     before ``rclpy.init``, when the RMW is Fast DDS and no profile file of the user's is
-    set (or in the working directory), :data:`FAST_HEARTBEAT_PROFILE` becomes the default.
+    set (or in the working directory), :data:`FAST_HEARTBEAT_PROFILE` becomes the default,
+    under both names of the variable (see :data:`_PROFILE_VARIABLES`).
 
     Returns
     -------
@@ -134,7 +136,8 @@ def default_to_fast_heartbeat(environ: dict = os.environ) -> str | None:
     if any(environ.get(key) for key in _PROFILE_VARIABLES) or any(
             Path(name).exists() for name in _PROFILE_FILES):
         return None
-    environ[_PROFILE_VARIABLES[0]] = str(FAST_HEARTBEAT_PROFILE)
+    for key in _PROFILE_VARIABLES:
+        environ[key] = str(FAST_HEARTBEAT_PROFILE)
     return (f'reliable writers: heartbeat every 50 ms ({_PROFILE_VARIABLES[0]}='
             f'{FAST_HEARTBEAT_PROFILE}; set your own to override)')
 

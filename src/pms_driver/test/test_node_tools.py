@@ -68,7 +68,9 @@ def test_the_heartbeat_profile_is_the_default_only_where_nobody_chose_one(tmp_pa
     monkeypatch.chdir(tmp_path)
     environ = {}
     assert '50 ms' in default_to_fast_heartbeat(environ)
-    assert environ == {'FASTDDS_DEFAULT_PROFILES_FILE': str(FAST_HEARTBEAT_PROFILE)}
+    # Fast DDS 2.x (Jazzy) reads the first, Fast DDS 3 the second
+    assert environ == {'FASTRTPS_DEFAULT_PROFILES_FILE': str(FAST_HEARTBEAT_PROFILE),
+                       'FASTDDS_DEFAULT_PROFILES_FILE': str(FAST_HEARTBEAT_PROFILE)}
     for chosen in ({'FASTRTPS_DEFAULT_PROFILES_FILE': '/etc/mine.xml'},
                    {'FASTDDS_DEFAULT_PROFILES_FILE': '/etc/mine.xml'},
                    {'RMW_IMPLEMENTATION': 'rmw_cyclonedds_cpp'}):
