@@ -292,12 +292,12 @@ def write_figures(design: Design, *, directory: str | Path) -> list[Path]:
     return written
 
 
-def write_design(design: Design, *, output: str | Path) -> list[Path]:
+def write_design(design: Design, *, output: str | Path, figures: bool = True) -> list[Path]:
     """Write parameter files, figures, the metrics table and every number under ``output``.
 
     Files: ``velocity_controller.yaml`` (PI with setpoint weight), ``position_controller.yaml``
-    (P + tachometer), ``design.yaml`` (:meth:`Design.to_dict`), ``step_metrics.txt`` and
-    ``figures/*.png``.
+    (P + tachometer), ``design.yaml`` (:meth:`Design.to_dict`), ``step_metrics.txt`` and,
+    with ``figures``, ``figures/*.png`` (:func:`write_figures`).
 
     Returns
     -------
@@ -329,5 +329,6 @@ def write_design(design: Design, *, output: str | Path) -> list[Path]:
     path = directory / 'step_metrics.txt'
     path.write_text(metrics_table(design))
     written.append(path)
-    written += write_figures(design, directory=directory / 'figures')
+    if figures:
+        written += write_figures(design, directory=directory / 'figures')
     return written

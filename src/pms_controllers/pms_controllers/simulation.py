@@ -295,8 +295,9 @@ def simulate_linear(*, model: FirstOrderModel, gains: PidGains, loop: str,
     reference = np.broadcast_to(np.asarray(setpoint, dtype=float), times.shape)
     system = closed_loop(model=model, gains=gains, loop=loop, dead_time=dead_time)
     response = control.forced_response(system, timepts=times, inputs=reference)
-    return LoopResponse(t=times, setpoint=np.array(reference), output=response.outputs[0],
-                        voltage=response.outputs[1])
+    outputs = np.asarray(response.outputs)  # plain: a NamedSignal breaks in a pickle
+    return LoopResponse(t=times, setpoint=np.array(reference), output=outputs[0],
+                        voltage=outputs[1])
 
 
 def simulate_discrete(*, gains: PidGains, plant: Callable[[float, float], tuple[float, float]],

@@ -38,7 +38,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
@@ -50,7 +50,7 @@ from pms_ident.segment_marks import Segment, SegmentMark, segments_from_marks
 from pms_sim.first_order import FirstOrderModel, save_model
 
 __all__ = ['METHODS', 'VALIDATION_TOLERANCE', 'HOLDOUT_FRACTION', 'Recording', 'SampleBuffer',
-           'MethodResult', 'PipelineResult', 'identify', 'write_outputs']
+           'MethodResult', 'PipelineResult', 'identify', 'write_outputs', 'figure_jobs']
 
 #: Identification methods, in the order they are reported.
 METHODS = ('step', 'step_nonlinear', 'frequency', 'output_error')
@@ -425,30 +425,37 @@ def write_outputs(result: PipelineResult, output: str | Path, *,
     summary.write_text(result.summary() + '\n')
     written.append(summary)
     if figures:
-        written += _write_figures(result, output / 'figures')
+        written += [function(*args)
+                    for function, args in figure_jobs(result, output / 'figures')]
     return tuple(written)
 
 
-def _write_figures(result: PipelineResult, directory: Path) -> list[Path]:
-    """Write the step, log, Bode and validation figures into ``directory``."""
+def figure_jobs(result: PipelineResult, directory: str | Path
+                ) -> list[tuple[Callable[..., Path], tuple[Any, Path]]]:
+    """Return the step, log, Bode and validation figures as (function, (subject, path)).
+
+    ``function(subject, path)`` draws one into ``directory``; :func:`write_outputs` calls
+    them in turn, the lab in worker processes (:mod:`pms_ident.lab.rendering`).
+    """
     from pms_ident.identification import figures
 
-    written = []
+    directory = Path(directory)
+    jobs = []
     for step in result.steps.steps if result.steps else ():
         name = f'step_segment{step.segment.index}'
-        written.append(figures.plot_step(step, directory / f'{name}.png'))
-        written.append(figures.plot_step_log(step, directory / f'{name}_log.png'))
+        jobs.append((figures.plot_step, (step, directory / f'{name}.png')))
+        jobs.append((figures.plot_step_log, (step, directory / f'{name}_log.png')))
     if result.frequency is not None:
-        written.append(figures.plot_bode(result.frequency, directory / 'bode.png'))
+        jobs.append((figures.plot_bode, (result.frequency, directory / 'bode.png')))
     for method in result.methods:
         if method.validation is not None:
-            written.append(figures.plot_validation(
-                method.validation, directory / f'validation_{method.method}.png'))
+            jobs.append((figures.plot_validation,
+                         (method.validation, directory / f'validation_{method.method}.png')))
     whole = next(method for method in result.methods if method.method == 'output_error')
     if whole.record is not None:
-        written.append(figures.plot_validation(whole.record,
-                                               directory / 'record_output_error.png'))
-    return written
+        jobs.append((figures.plot_validation,
+                     (whole.record, directory / 'record_output_error.png')))
+    return jobs
 
 
 def _join(recordings: Sequence[Recording]

@@ -19,6 +19,7 @@ from pms_ident.bag import read_joint_states
 from pms_ident.excitation import load_program
 from pms_ident.identify_cli import read_recording
 from pms_ident.lab.options import LabOptions
+from pms_ident.lab.rendering import InlineRenderer, Renderer
 from pms_ident.segment_marks import segments_from_marks
 from pms_ident.identification.validation import validate_model
 from pms_sim.first_order import load_model
@@ -38,8 +39,12 @@ def read_run(bag: Path, *, topic: str = '/joint_states') -> dict[str, np.ndarray
             'voltage': states.effort}
 
 
-def identification_results(options: LabOptions, run: dict[str, Any]):
+def identification_results(options: LabOptions, run: dict[str, Any], *,
+                           renderer: InlineRenderer | Renderer = InlineRenderer()):
     """Identify the open-loop bag offline (as ``pms_ident identify``).
+
+    The models go into ``models/`` at once, the figures into ``models/figures/`` as
+    ``renderer`` draws them.
 
     Returns the result and, per method, the largest relative difference of k and tau from
     the model the identifier node wrote from the live topics.
@@ -47,7 +52,9 @@ def identification_results(options: LabOptions, run: dict[str, Any]):
     result = pipeline.identify([read_recording(str(run['bag']), **options.recorded_topics())],
                                validation_amplitude=2.5)
     models_dir = options.output / 'models'
-    pipeline.write_outputs(result, models_dir)
+    pipeline.write_outputs(result, models_dir, figures=False)
+    for function, args in pipeline.figure_jobs(result, models_dir / 'figures'):
+        renderer.draw(function, *args)
     agreement = {}
     for method, model in result.models.items():
         live_path = run['identifier_dir'] / f'model_{method}.yaml'

@@ -47,6 +47,15 @@ def _metrics(info: dict[str, float], time_unit: str = 's') -> dict[str, Any]:
     return {key: quantity(_finite(info[key]), unit) for key, unit in units.items()}
 
 
+def _step_outputs(system, t: np.ndarray, **options: Any) -> np.ndarray:
+    """Return the step response's outputs on ``t`` [s] as a plain array.
+
+    python-control's ``NamedSignal`` loses its labels in a pickle, and the figures are
+    drawn from these curves in another process (:mod:`pms_ident.lab.rendering`).
+    """
+    return np.asarray(control.step_response(system, timepts=t, **options).outputs)
+
+
 def _finite(value: float) -> float | None:
     """JSON has no NaN or infinity: None; float noise around zero (1e-14) -> 0."""
     value = float(value)
@@ -63,9 +72,8 @@ def modelling(motor: MotorParameters = MotorParameters()) -> tuple[dict, dict]:
     approx = motor_model.first_order_approximation(motor)
     horizon = 8.0 * approx.model.tau
     t = np.linspace(0.0, horizon, 2001)
-    full = STEP_VOLTAGE * control.step_response(g_lab, timepts=t).outputs
-    first = STEP_VOLTAGE * control.step_response(
-        approx.model.transfer_function(units='lab'), timepts=t).outputs
+    full = STEP_VOLTAGE * _step_outputs(g_lab, t)
+    first = STEP_VOLTAGE * _step_outputs(approx.model.transfer_function(units='lab'), t)
     final = STEP_VOLTAGE * answers['dc_gain_rpm_per_volt']
     difference = float(np.max(np.abs(full - first)) / final * 100.0)
     worst = float(t[np.argmax(np.abs(full - first))])
@@ -115,14 +123,14 @@ def velocity_design(model: FirstOrderModel, *, sample_time: float) -> tuple[dict
     model = dataclasses.replace(model, delay=0.0)
     plant = model.transfer_function()
     t = np.linspace(0.0, OPEN_LOOP_HORIZON, 20001)
-    open_loop = control.step_response(plant, timepts=t).outputs
+    open_loop = _step_outputs(plant, t)
     info = control.step_info(open_loop, timepts=t, yfinal=model.k)
     p_design = design_velocity_p(model=model, sample_time=sample_time)
     gains = dataclasses.replace(design_velocity_pi(model=model, speed_ratio=1.0).gains,
                                 setpoint_weight=1.0)
     t4 = np.linspace(0.0, PI_HORIZON, 40001)
     pi_loop = closed_loop(model=model, gains=gains)
-    response = control.step_response(pi_loop, timepts=t4, squeeze=False).outputs
+    response = _step_outputs(pi_loop, t4, squeeze=False)
     pi_info = control.step_info(response[0, 0], timepts=t4, yfinal=1.0)
     undershoot = _finite(pi_info['Undershoot'])
     results = {
@@ -188,7 +196,7 @@ def position_design(model: FirstOrderModel) -> tuple[dict, dict, PidGains, PidGa
     k, tau = model.k, model.tau
     h = control.tf([k], [tau, 1.0, 0.0])
     t = np.linspace(0.0, OPEN_LOOP_HORIZON, 20001)
-    ramp = control.step_response(h, timepts=t).outputs
+    ramp = _step_outputs(h, t)
     system_info = control.step_info(h, timepts=t)
     horizon_info = control.step_info(ramp, timepts=t, yfinal=float(ramp[-1]))
     zeta = overshoot_damping(10.0)
@@ -251,9 +259,7 @@ def position_design(model: FirstOrderModel) -> tuple[dict, dict, PidGains, PidGa
               'Q17': {'gains': kd_grid, 'locus': kd_locus, 'poles': np.asarray(t_loop.poles()),
                       'p_poles': np.asarray(p_loop.poles()), 'zeta': zeta_t,
                       'responses': {
-                          'P (Q16)': control.step_response(p_loop, timepts=grid,
-                                                           squeeze=False).outputs,
-                          'P + Kd (Q17)': control.step_response(t_loop, timepts=grid,
-                                                                squeeze=False).outputs},
+                          'P (Q16)': _step_outputs(p_loop, grid, squeeze=False),
+                          'P + Kd (Q17)': _step_outputs(t_loop, grid, squeeze=False)},
                       't': grid}}
     return results, curves, p_gains, t_gains

@@ -21,6 +21,7 @@ from pms_ident.lab.experiments import POSITION_SINE, POSITION_STEP, VELOCITY_SIN
     VELOCITY_STEP
 from pms_ident.lab.html_page import fmt, HtmlPage
 from pms_ident.lab.options import LabOptions
+from pms_ident.lab.rendering import InlineRenderer, Renderer
 from pms_sim.first_order import RPM_PER_RAD_PER_S
 from pms_sim.parameters import PRESETS
 
@@ -82,8 +83,10 @@ def _fit_rows(identification, validations: dict) -> list[list[Any]]:
     return rows
 
 
-def _plot_open_loop(t, y, path: Path, *, ylabel: str, title: str, zoom: float) -> Path:
-    """Plot a step response over the whole horizon and its transient zoomed."""
+def _plot_open_loop(curve: dict, path: Path, *, scale: float = 1.0, ylabel: str, title: str,
+                    zoom: float) -> Path:
+    """Plot a step response (``curve`` t, y; y times ``scale``) and its transient zoomed."""
+    t, y = curve['t'], curve['y'] * scale
     figure = Figure(figsize=(9, 3.8))
     whole, detail = figure.subplots(1, 2)
     whole.plot(t, y, label='step response (1 V step)')
@@ -222,8 +225,17 @@ def _tf_text(num: list[float], den: list[float], variable: str = 's') -> str:
 def write_handout_page(options: LabOptions, *, results: dict[str, Any], curves: dict,
                        open_loop: dict, program, identification, agreement: dict,
                        table1: dict, design, design_numbers: dict,
-                       comparison: dict[str, Any]) -> Path:
-    """Write ``index.html`` and ``results.json`` into the output directory."""
+                       comparison: dict[str, Any],
+                       renderer: InlineRenderer | Renderer = InlineRenderer()) -> Path:
+    """Write ``index.html`` and ``results.json`` into the output directory.
+
+    The figures are drawn by ``renderer``, and the page is written once every figure it
+    has queued (the lab's earlier ones too) is on disk.
+    """
+    def draw(function, subject, path: Path, **options) -> Path:
+        renderer.draw(function, subject, path, **options)
+        return path
+
     out = options.output
     figures = out / 'figures'
     ident_figures = out / 'models' / 'figures'
@@ -283,7 +295,7 @@ def write_handout_page(options: LabOptions, *, results: dict[str, Any], curves: 
               'faster than the mechanical one (L/R = 1.04 ms against J R/(Kt Kb) ≈ 11 ms), so '
               'the current settles before the speed has moved much; keeping the slow pole and '
               'the DC gain keeps the step response except its first millisecond.')
-    page.figure(_plot_q4(curves['Q4'], figures / 'q4_step_responses.png'),
+    page.figure(draw(_plot_q4, curves['Q4'], figures / 'q4_step_responses.png'),
                 'Q4: step responses of G(s) and of its first-order approximation, 2.5 V '
                 f'(steady state {fmt(_v(q["steady_state"]))} rpm for both)')
     t63 = _v(q['time_to_63_percent'])
@@ -314,7 +326,7 @@ def write_handout_page(options: LabOptions, *, results: dict[str, Any], curves: 
               f'{" (and their negatives)" if steps.both_signs else ""} on {rig}; the 2.5 V '
               'step is the one compared here (and held out of the identification below).')
     if validations:
-        page.figure(plot_validation(validations['table1'], figures / 'q5_table1_step.png'),
+        page.figure(draw(plot_validation, validations['table1'], figures / 'q5_table1_step.png'),
                     'Q5: measured 2.5 V step and the prediction of the Table-1 first-order '
                     'model (simulated on the measured input)')
         page.answer('How well does the model match?',
@@ -449,10 +461,9 @@ def write_handout_page(options: LabOptions, *, results: dict[str, Any], curves: 
     page.text(f'The identified model of Section 5.1 (least-squares step fit, {m["method"]}; its '
               f'dead time is left to "on the real loop"): G(s) = {fmt(_v(m["k_rpm"]))} / '
               f'({fmt(_v(m["tau"]))} s + 1) rpm/V. Unit (1 V) step:')
-    c = curves['Q10']
-    page.figure(_plot_open_loop(c['t'], c['y'] * KW, figures / 'q10_open_loop_step.png',
-                                ylabel='speed [rpm]', title='Q10: open-loop step, 0-2 s',
-                                zoom=0.1), 'Q10: open-loop speed step response, 0-2 s and '
+    page.figure(draw(_plot_open_loop, curves['Q10'], figures / 'q10_open_loop_step.png',
+                     scale=KW, ylabel='speed [rpm]', title='Q10: open-loop step, 0-2 s',
+                     zoom=0.1), 'Q10: open-loop speed step response, 0-2 s and '
                 'its first 100 ms')
     _stepinfo_table(page, q['stepinfo'], output_unit='rpm', scale=KW)
 
@@ -492,8 +503,8 @@ def write_handout_page(options: LabOptions, *, results: dict[str, Any], curves: 
               f'closed loop 1/(τ s/(k Kp) + 1); Kp = 1/k gives it the time constant τ: '
               f'Kp = {fmt(_v(q["kp"]))} V s/rad ({fmt(_v(q["kp_rpm"]))} V/rpm), '
               f'Ki = {fmt(_v(q["ki"]))} V/rad ({fmt(_v(q["ki_rpm"]))} V/(rpm s)).')
-    page.figure(_plot_q12(curves['Q12'], figures / 'q12_pi_step.png',
-                          setpoint_rpm=VELOCITY_STEP * KW),
+    page.figure(draw(_plot_q12, curves['Q12'], figures / 'q12_pi_step.png',
+                     setpoint_rpm=VELOCITY_STEP * KW),
                 'Q12: PI closed-loop step over 0-4 s, its transient, and the plant input')
     page.text('The plant input jumps to r/k and stays there: with the zero on the plant pole '
               'the PI exactly inverts the lag (u = (r/k)(e^(−t/τ) + 1 − e^(−t/τ))), far from '
@@ -523,9 +534,9 @@ def write_handout_page(options: LabOptions, *, results: dict[str, Any], curves: 
               f'{fmt(step["gains"]["i"])} V/rad, b = 1) ran as the velocity_controller node on '
               f'{rig}. The simulation is the identified model in the same loop (MATLAB step / '
               'lsim); metrics are of the raw samples against the setpoint.')
-    page.figure(_plot_comparison(step, figures / 'q13_velocity_step.png',
-                                 title=f'Q13: velocity step to {VELOCITY_STEP * KW:.0f} rpm',
-                                 zoom=0.15),
+    page.figure(draw(_plot_comparison, step, figures / 'q13_velocity_step.png',
+                     title=f'Q13: velocity step to {VELOCITY_STEP * KW:.0f} rpm',
+                     zoom=0.15),
                 'Q13: PI velocity step, rig and simulation, first 150 ms')
     page.table(METRIC_HEADER, [
         _metric_row('rig (raw)', step['rig_metrics'], KW),
@@ -536,8 +547,8 @@ def write_handout_page(options: LabOptions, *, results: dict[str, Any], curves: 
               'smoothed over one ripple period (5 ms), is shown beside it, not instead. The '
               f'rig settles about {fmt(effects.tach_gain_error * 100)} % low in true speed: the '
               'tachometer, which the loop regulates, reads high.')
-    page.figure(_plot_comparison(sine, figures / 'q13_velocity_sine.png',
-                                 title='Q13: velocity sinusoid (lsim)', zoom=None),
+    page.figure(draw(_plot_comparison, sine, figures / 'q13_velocity_sine.png',
+                     title='Q13: velocity sinusoid (lsim)', zoom=None),
                 f'Q13: PI tracking a {fmt(VELOCITY_SINE["frequency"])} rad/s sinusoid; '
                 f'RMS rig − simulation {fmt(sine["rms_difference"] * KW)} rpm')
     page.text(f'Amplitude over the last period (half the peak-to-peak of raw samples, so the '
@@ -556,10 +567,9 @@ def write_handout_page(options: LabOptions, *, results: dict[str, Any], curves: 
 
     q = results['Q15']
     page.section('Q15', 'open-loop position step 0 ≤ t ≤ 2 s and its stepinfo', results=q)
-    c = curves['Q15']
-    page.figure(_plot_open_loop(c['t'], c['y'], figures / 'q15_open_loop_position.png',
-                                ylabel='angle [rad]', title='Q15: open-loop position step',
-                                zoom=0.1), 'Q15: angle after a 1 V step, 0-2 s: a ramp of '
+    page.figure(draw(_plot_open_loop, curves['Q15'], figures / 'q15_open_loop_position.png',
+                     ylabel='angle [rad]', title='Q15: open-loop position step', zoom=0.1),
+                'Q15: angle after a 1 V step, 0-2 s: a ramp of '
                 f'slope k = {fmt(_v(q["final_slope"]))} rad/s after the τ lag')
     page.text('stepinfo of H(s) itself (python-control step_info, as MATLAB stepinfo):')
     _stepinfo_table(page, q['stepinfo_of_system'], output_unit='rad')
@@ -574,9 +584,9 @@ def write_handout_page(options: LabOptions, *, results: dict[str, Any], curves: 
     q = results['Q16']
     page.section('Q16', 'P control: root locus, steady-state error, Kp for 10 % overshoot',
                  results=q)
-    page.figure(_plot_locus(curves['Q16'], figures / 'q16_root_locus.png', gain_name='Kp',
-                            unit='V/rad', title='Q16: root locus of Kp H(s)',
-                            start_label='open-loop poles (Kp → 0)'),
+    page.figure(draw(_plot_locus, curves['Q16'], figures / 'q16_root_locus.png', gain_name='Kp',
+                     unit='V/rad', title='Q16: root locus of Kp H(s)',
+                     start_label='open-loop poles (Kp → 0)'),
                 'Q16: closed-loop poles of k Kp / (τ s² + s + k Kp) as Kp grows')
     page.equation('closed loop: k Kp / (τ s² + s + k Kp),   e_ss = lim s→0 1/(1 + Kp H(s)) '
                   '= lim s→0 s (τ s + 1) / (s (τ s + 1) + k Kp) = 0')
@@ -595,9 +605,9 @@ def write_handout_page(options: LabOptions, *, results: dict[str, Any], curves: 
                  results=q)
     page.equation('u = Kp (r − θ) − Kd ω  ⇒  τ s² + (1 + k Kd) s + k Kp = 0\n'
                   '⇔  1 + Kd · (k/τ) s / (s² + s/τ + k Kp/τ) = 0   (root locus in Kd, Kp fixed)')
-    page.figure(_plot_locus(curves['Q17'], figures / 'q17_root_locus_kd.png', gain_name='Kd',
-                            unit='V s/rad', title=f'Q17: root locus in Kd at Kp = '
-                            f'{fmt(_v(q["kp"]))} V/rad', start_label='Kd = 0 (the Q16 poles)'),
+    page.figure(draw(_plot_locus, curves['Q17'], figures / 'q17_root_locus_kd.png', gain_name='Kd',
+                     unit='V s/rad', title=f'Q17: root locus in Kd at Kp = '
+                     f'{fmt(_v(q["kp"]))} V/rad', start_label='Kd = 0 (the Q16 poles)'),
                 'Q17: the poles move on the circle |s| = ωn = √(k Kp/τ) toward the real axis '
                 'as Kd grows: more damping at the same ωn')
     mp = q['metrics_p']
@@ -609,7 +619,7 @@ def write_handout_page(options: LabOptions, *, results: dict[str, Any], curves: 
                  _v(mp['settling_time']) * 1e3, _v(mp['overshoot'])],
                 ['P + Kd (Q17)', _v(q['kp']), _v(q['kd']), _v(q['metrics']['rise_time']) * 1e3,
                  _v(q['metrics']['settling_time']) * 1e3, _v(q['metrics']['overshoot'])]])
-    page.figure(_plot_q17_steps(curves['Q17'], figures / 'q17_steps.png'),
+    page.figure(draw(_plot_q17_steps, curves['Q17'], figures / 'q17_steps.png'),
                 'Q17: 90° steps of the P and P + Kd loops (identified model), plant input below')
     page.answer('Improved performance?',
                 f'Overshoot {fmt(_v(mp["overshoot"]))} % → {fmt(_v(q["metrics"]["overshoot"]))} '
@@ -644,16 +654,16 @@ def write_handout_page(options: LabOptions, *, results: dict[str, Any], curves: 
               'settling are of the setpoint (raw encoder samples).')
     for name, entry, label in (('q18_position_p', p_run, 'P (Q16)'),
                                ('q18_position_kd', t_run, 'P + Kd (Q17)')):
-        page.figure(_plot_comparison(entry, figures / f'{name}.png', zoom=0.25,
-                                     title=f'Q18: {POSITION_STEP * DEG:.0f}° step, {label}'),
+        page.figure(draw(_plot_comparison, entry, figures / f'{name}.png', zoom=0.25,
+                         title=f'Q18: {POSITION_STEP * DEG:.0f}° step, {label}'),
                     f'Q18: {label}, rig and simulation, first 250 ms')
     page.table(METRIC_HEADER, [
         _metric_row('P, rig', p_run['rig_metrics'], DEG),
         _metric_row('P, simulation', p_run['simulation_metrics'], DEG),
         _metric_row('P + Kd, rig', t_run['rig_metrics'], DEG),
         _metric_row('P + Kd, simulation', t_run['simulation_metrics'], DEG)])
-    page.figure(_plot_comparison(s_run, figures / 'q18_position_sine.png', zoom=None,
-                                 title='Q18: position sinusoid, P + Kd (lsim)'),
+    page.figure(draw(_plot_comparison, s_run, figures / 'q18_position_sine.png', zoom=None,
+                     title='Q18: position sinusoid, P + Kd (lsim)'),
                 f'Q18: P + Kd tracking the sinusoid; RMS rig − simulation '
                 f'{fmt(s_run["rms_difference"] * DEG)}°')
     page.text('Amplitude over the last period: setpoint '
@@ -673,8 +683,8 @@ def write_handout_page(options: LabOptions, *, results: dict[str, Any], curves: 
               'setpoint '
               'with P (negative: short of it), an error the linear model has not.')
     page.heading('On the real loop: the dead-time-aware P + Kd on the rig', real_loop=True)
-    page.figure(_plot_comparison(r_run, figures / 'q18_position_real_loop.png', zoom=0.25,
-                                 title='On the real loop: dead-time-aware P + Kd'),
+    page.figure(draw(_plot_comparison, r_run, figures / 'q18_position_real_loop.png', zoom=0.25,
+                     title='On the real loop: dead-time-aware P + Kd'),
                 'On the real loop: the rig design, rig and simulation, first 250 ms')
     page.table(METRIC_HEADER, [
         _metric_row('rig', r_run['rig_metrics'], DEG),
@@ -689,6 +699,7 @@ def write_handout_page(options: LabOptions, *, results: dict[str, Any], curves: 
                            'rate_hz': options.rate_hz, 'quick': options.quick,
                            'lockstep': options.lockstep}
     page.results['real_loop_design'] = design_numbers
+    renderer.wait()
     return page.write()
 
 

@@ -86,7 +86,7 @@ class HtmlPage:
         self.title = title
         self.directory = Path(directory)
         self.results: dict[str, Any] = {}
-        self._sections: list[tuple[str, str, list[str]]] = []
+        self._sections: list[tuple[str, str, list[str | _Figure]]] = []
         self._groups: set[int] = set()
 
     def section(self, key: str, title: str, *, results: dict[str, Any] | None = None,
@@ -115,7 +115,7 @@ class HtmlPage:
         self._body().append(f'<p>{html.escape(question)} <span class="answer">'
                             f'{html.escape(reply)}</span></p>')
 
-    def _body(self) -> list[str]:
+    def _body(self) -> list[str | _Figure]:
         return self._sections[-1][2]
 
     def text(self, text: str) -> None:
@@ -139,15 +139,12 @@ class HtmlPage:
         self._body().append(f'<table><tr>{head}</tr>{body}</table>')
 
     def figure(self, path: str | Path, caption: str) -> None:
-        """Embed a PNG as a data URI, so the page stands alone."""
-        path = Path(path)
-        if not path.is_file():
-            self.note(f'figure missing: {path.name}')
-            return
-        data = base64.b64encode(path.read_bytes()).decode('ascii')
-        self._body().append(
-            f'<figure><img alt="{html.escape(caption)}" src="data:image/png;base64,{data}">'
-            f'<figcaption>{html.escape(caption)}</figcaption></figure>')
+        """Embed a PNG as a data URI, so the page stands alone.
+
+        The file is read by :meth:`write`: it may still be being drawn now
+        (:mod:`pms_ident.lab.rendering`).
+        """
+        self._body().append(_Figure(Path(path), caption))
 
     def write(self) -> Path:
         """Write index.html and results.json; return the page's path."""
@@ -160,13 +157,29 @@ class HtmlPage:
         for index, (key, title, body) in enumerate(self._sections):
             css = ' class="group"' if index in self._groups else ''
             parts.append(f'<section id="{html.escape(key)}"{css}><h2>{html.escape(key)}: '
-                         f'{html.escape(title)}</h2>{"".join(body)}</section>')
+                         f'{html.escape(title)}</h2>{"".join(map(str, body))}</section>')
         parts.append(f'<script>{_IMAGE_CHECK}</script></body></html>')
         page = self.directory / 'index.html'
         page.write_text('\n'.join(parts))
         (self.directory / 'results.json').write_text(
             json.dumps(_strict(self.results), indent=2, allow_nan=False) + '\n')
         return page
+
+
+class _Figure:
+    """A PNG of the page, read when the page is written (``str`` is its HTML)."""
+
+    def __init__(self, path: Path, caption: str) -> None:
+        self.path = path
+        self.caption = caption
+
+    def __str__(self) -> str:
+        if not self.path.is_file():
+            return f'<p class="note">{html.escape(f"figure missing: {self.path.name}")}</p>'
+        data = base64.b64encode(self.path.read_bytes()).decode('ascii')
+        caption = html.escape(self.caption)
+        return (f'<figure><img alt="{caption}" src="data:image/png;base64,{data}">'
+                f'<figcaption>{caption}</figcaption></figure>')
 
 
 def _strict(value: Any) -> Any:

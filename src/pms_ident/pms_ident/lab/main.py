@@ -15,7 +15,7 @@ from pathlib import Path
 
 from ament_index_python.packages import get_package_share_directory
 from pms_controllers.design import design_controllers
-from pms_controllers.design_output import design_numbers, write_design
+from pms_controllers.design_output import design_numbers, write_design, write_figures
 from pms_driver.node_tools import default_to_fast_heartbeat, default_to_local_discovery
 from pms_driver.processes import NodeProcess, reserve_domain, ros_arguments
 from pms_ident import lab
@@ -26,6 +26,7 @@ from pms_ident.lab.experiments import POSITION_SINE, POSITION_STEP, setpoint_pro
     VELOCITY_SINE, VELOCITY_STEP
 from pms_ident.lab.handout_page import write_handout_page
 from pms_ident.lab.options import LabError, LabOptions
+from pms_ident.lab.rendering import Renderer
 from pms_ident.lab.runtime import LAB_DOMAINS, Monitor
 from pms_ident.lab.stages import closed_loop_stages, open_loop_stage
 
@@ -149,12 +150,23 @@ def run_lab(options: LabOptions, *, env: dict, domain: int, jobs: int = 1) -> Pa
     out.mkdir(parents=True, exist_ok=True)
     if (out / 'logs').exists():
         shutil.rmtree(out / 'logs')
+    renderer = Renderer()  # its workers start now, and draw while the experiments run
+    try:
+        return _run_lab(options, env=env, domain=domain, jobs=jobs, renderer=renderer)
+    finally:
+        renderer.close()
+
+
+def _run_lab(options: LabOptions, *, env: dict, domain: int, jobs: int,
+             renderer: Renderer) -> Path:
+    out = options.output
     print('Q1-Q4 modelling', flush=True)
     results, curves = answers.modelling()
     monitor = Monitor(domain, namespace=options.namespace)
     try:
         open_loop = open_loop_stage(options, env=env, monitor=monitor)
-        identification, agreement = identification_results(options, open_loop)
+        identification, agreement = identification_results(options, open_loop,
+                                                           renderer=renderer)
         print(f'  identified: {identification.summary()}', flush=True)
         print('Q10-Q12, Q14-Q17 design', flush=True)
         model = design_model(identification.models)
@@ -165,7 +177,8 @@ def run_lab(options: LabOptions, *, env: dict, domain: int, jobs: int = 1) -> Pa
         curves.update(velocity_curves, **position_curves)
         design = design_controllers(model=model, sample_time=1.0 / options.rate_hz,
                                     loop_delay=loop_delay(options))
-        write_design(design, output=out / 'gains')
+        write_design(design, output=out / 'gains', figures=False)
+        renderer.draw(write_figures, design, directory=out / 'gains' / 'figures')
         velocity_file = out / 'gains' / 'velocity_controller.yaml'
         position_file = out / 'gains' / 'position_controller.yaml'
         pi = {'p': pi_gains.p, 'i': pi_gains.i, 'setpoint_weight': 1.0}
@@ -207,7 +220,7 @@ def run_lab(options: LabOptions, *, env: dict, domain: int, jobs: int = 1) -> Pa
         options, results=results, curves=curves, open_loop=open_loop,
         program=open_loop_program_run(open_loop['program']), identification=identification,
         agreement=agreement, table1=table1_validation(identification), design=design,
-        design_numbers=design_numbers(design), comparison=comparison)
+        design_numbers=design_numbers(design), comparison=comparison, renderer=renderer)
 
 
 if __name__ == '__main__':

@@ -45,7 +45,8 @@ def open_loop_stage(options: LabOptions, *, env: dict, monitor: Monitor) -> dict
         experiment, = current.start_all(options, monitor, observers=[
             ('pms_ident', 'recorder', {'parameters': {'output': str(bag), 'topics': RECORDED}}),
             ('pms_ident', 'identifier', {'parameters': {
-                'output_dir': str(identifier_dir), 'validation_amplitude': 2.5}})],
+                'output_dir': str(identifier_dir), 'validation_amplitude': 2.5,
+                'write_figures': False}})],  # the report draws the offline fit's
             actors=[('pms_ident', 'experiment', {'parameters': {
                 'program_file': str(program), 'target_readers': TARGET_READERS,
                 **options.loop_parameters()}})])
