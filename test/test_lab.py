@@ -7,6 +7,7 @@ import os
 import re
 import signal
 import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -268,9 +269,15 @@ def test_interrupted_lab_stops_every_process(tmp_path, running):
 
 
 def test_lab_runs_against_the_serial_bridge_emulator(tmp_path):
-    """The same lab on the serial backend (realtime), the bridge emulated on a pty."""
+    """The same lab on the serial backend (realtime), the bridge emulated on a pty.
+
+    On a busy machine: a process spins on one of the two cores meanwhile. (With the lab's
+    monitor held off, it once fell behind the 500 Hz samples for good and never saw a step
+    end: the lab hung.)
+    """
     env = {**os.environ, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
     emulator = Emulator(tmp_path)
+    busy = subprocess.Popen([sys.executable, '-c', 'while True: pass'])
     lab = None
     try:
         lab = run_lab(['--quick', '--backend', 'serial', '--serial-port', str(emulator.link),
@@ -285,6 +292,8 @@ def test_lab_runs_against_the_serial_bridge_emulator(tmp_path):
             except subprocess.TimeoutExpired:
                 os.killpg(lab.pid, signal.SIGKILL)
                 lab.wait()
+        busy.kill()
+        busy.wait()
         emulator.stop()
     assert lab.returncode == 0, output
     assert_no_survivors(lab)

@@ -161,14 +161,18 @@ class Monitor:
             self.spin_once()
 
     def spin_once(self, timeout: float = 0.05) -> None:
-        """Wait up to ``timeout`` [s] for a message, then process every one queued.
+        """Wait up to ``timeout`` [s] for a message, then process what is queued.
 
         One callback per call would let a lockstep driver run far ahead of the monitor: a
         step experiment would run on for seconds after its end, its bag many times longer.
+        But the queue is drained for ``timeout`` at most: a realtime driver's samples keep
+        coming, and a monitor that fell behind them (held off on a loaded machine) would
+        otherwise never return, and the lab would never see its experiment end.
         """
+        deadline = time.monotonic() + timeout
         handled = self._handled
         self.executor.spin_once(timeout_sec=timeout)
-        while self._handled != handled:
+        while self._handled != handled and time.monotonic() < deadline:
             handled = self._handled
             self.executor.spin_once(timeout_sec=0.0)
 
