@@ -1,7 +1,10 @@
-"""The lab's figures drawn in worker processes (pms_ident.lab.rendering) and the page that
-embeds them once they are written."""
+"""The lab's figures drawn in worker processes, and the page that embeds them once written.
 
-import multiprocessing
+pms_ident.lab.rendering and pms_ident.lab.html_page.
+"""
+
+import os
+import signal
 
 import numpy as np
 import pytest
@@ -12,6 +15,13 @@ from pms_ident.lab.rendering import InlineRenderer, Renderer
 
 CURVE = {'t': np.linspace(0.0, 2.0, 201), 'y': 1.0 - np.exp(-np.linspace(0.0, 2.0, 201) / 0.1)}
 OPTIONS = {'ylabel': 'speed [rad/s]', 'title': 'step', 'zoom': 0.1}
+
+
+def assert_stopped(renderer):
+    """Every worker has exited and been reaped."""
+    for pid in renderer.pids:
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)
 
 
 def test_the_page_embeds_a_figure_drawn_after_it_was_placed(tmp_path):
@@ -36,7 +46,7 @@ def test_workers_draw_the_same_file_as_the_lab_process(tmp_path):
     finally:
         renderer.close()
     assert (tmp_path / 'worker.png').read_bytes() == (tmp_path / 'inline.png').read_bytes()
-    assert not multiprocessing.active_children()
+    assert_stopped(renderer)
 
 
 @pytest.mark.system
@@ -49,7 +59,7 @@ def test_a_figure_that_fails_in_a_worker_fails_the_wait(tmp_path):
             renderer.wait()
     finally:
         renderer.close()
-    assert not multiprocessing.active_children()
+    assert_stopped(renderer)
 
 
 @pytest.mark.system
@@ -58,5 +68,18 @@ def test_closing_with_figures_queued_stops_the_workers_at_once(tmp_path):
     for number in range(20):
         renderer.draw(_plot_open_loop, CURVE, tmp_path / f'{number}.png', **OPTIONS)
     renderer.close()  # as on Ctrl-C or an error: the queue is dropped
-    assert not multiprocessing.active_children()
+    assert_stopped(renderer)
     assert len(list(tmp_path.glob('*.png'))) < 20
+
+
+@pytest.mark.system
+def test_a_worker_that_died_fails_the_wait_instead_of_hanging(tmp_path):
+    renderer = Renderer(workers=1)
+    try:
+        os.kill(renderer.pids[0], signal.SIGKILL)
+        renderer.draw(_plot_open_loop, CURVE, tmp_path / 'lost.png', **OPTIONS)
+        with pytest.raises(RuntimeError, match='ended before it drew _plot_open_loop'):
+            renderer.wait()
+    finally:
+        renderer.close()
+    assert_stopped(renderer)

@@ -84,8 +84,8 @@ class ClosedLoopRun:
             actors.append(('pms_ident', 'experiment', {'parameters': {
                 'program_file': str(program), 'target': f'{loop}_setpoint',
                 'target_readers': TARGET_READERS, **options.loop_parameters()}}))
-            duration = load_program(program, limit=TARGETS[f'{loop}_setpoint'][0]).duration
-        self.duration = duration
+        self.duration = duration = _experiment_time(loop=loop, duration=duration,
+                                                    program=program)
         self._stack = contextlib.ExitStack()
         monitor.restart()
         self._stage = self._stack.enter_context(
@@ -132,15 +132,24 @@ class ClosedLoopRun:
         self._stack.close()
 
 
+def _experiment_time(*, loop: str, duration: float = 0.0, program: Path | None = None,
+                     **_) -> float:
+    """Return how long a closed-loop run's experiment lasts [s of experiment time]."""
+    if program is None:
+        return duration
+    return load_program(program, limit=TARGETS[f'{loop}_setpoint'][0]).duration
+
+
 def closed_loop_stages(options: LabOptions, runs: dict[str, dict[str, Any]], *, env: dict,
                        monitor: Monitor, jobs: int = 1) -> dict[str, Path]:
     """Run the closed-loop experiments ``runs`` (name: :class:`ClosedLoopRun` arguments).
 
     Up to ``jobs`` at once. One at a time, each runs in the lab's domain with its
-    ``monitor``; several at once (lockstep only: one rig runs one experiment), each runs in
-    a ROS domain of its own, reserved like the lab's (:data:`LAB_DOMAINS`), with a monitor of
-    its own, so their topics never meet and the results are those of one at a time; a run
-    that is done stops in a thread of its own meanwhile.
+    ``monitor``, in the order given; several at once (lockstep only: one rig runs one
+    experiment), each runs in a ROS domain of its own, reserved like the lab's
+    (:data:`LAB_DOMAINS`), with a monitor of its own, so their topics never meet and the
+    results are those of one at a time; the longest experiments start first (the steps fill
+    in beside them), and a run that is done stops in a thread of its own meanwhile.
 
     Returns
     -------
@@ -148,6 +157,8 @@ def closed_loop_stages(options: LabOptions, runs: dict[str, dict[str, Any]], *, 
         The bag of each run, by name.
     """
     pending = list(runs.items())
+    if jobs > 1:
+        pending.sort(key=lambda item: -_experiment_time(**item[1]))
     running: list[tuple[ClosedLoopRun, contextlib.ExitStack]] = []
     stopping: list[threading.Thread] = []
     bags = {}
