@@ -9,6 +9,7 @@ import argparse
 import contextlib
 import os
 import shutil
+import signal
 import sys
 import time
 from pathlib import Path
@@ -27,7 +28,7 @@ from pms_ident.lab.experiments import POSITION_SINE, POSITION_STEP, setpoint_pro
 from pms_ident.lab.handout_page import write_handout_page
 from pms_ident.lab.options import LabError, LabOptions
 from pms_ident.lab.rendering import Renderer
-from pms_ident.lab.runtime import LAB_DOMAINS, Monitor
+from pms_ident.lab.runtime import LAB_DOMAINS, Monitor, on_interrupt
 from pms_ident.lab.stages import closed_loop_stages, open_loop_stage
 
 __all__ = ['MAX_DOMAIN', 'PARALLEL_JOBS', 'environment_domain', 'main', 'run_lab']
@@ -80,6 +81,7 @@ def main(argv: list[str] | None = None) -> int:
     jobs = args.jobs or (PARALLEL_JOBS if options.lockstep and domain is None and not args.live
                          else 1)
     started = time.monotonic()
+    signal.signal(signal.SIGINT, on_interrupt)
     print(f'lab: {default_to_local_discovery()}', flush=True)  # the lab's own monitor node too
     heartbeat = default_to_fast_heartbeat()
     if heartbeat is not None:

@@ -8,6 +8,7 @@ from __future__ import annotations
 import contextlib
 import math
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any, Callable, Iterator
@@ -23,7 +24,8 @@ from pms_driver.node_tools import call_service
 from pms_driver.processes import NodeProcess, ros_arguments, stop_all
 from pms_ident.lab.options import LabError, LabOptions
 
-__all__ = ['LAB_DOMAINS', 'Progress', 'Monitor', 'Stage', 'stage', 'wait_for_exit']
+__all__ = ['LAB_DOMAINS', 'Progress', 'Monitor', 'Stage', 'stage', 'wait_for_exit',
+           'on_interrupt']
 
 #: The ROS_DOMAIN_IDs the lab reserves for itself when none is given (first, last).
 LAB_DOMAINS = (71, 100)
@@ -31,6 +33,30 @@ LAB_DOMAINS = (71, 100)
 DRIVER = 'pms_driver/driver'
 #: Spins in a row that handle no message before the monitor's queue counts as empty [1].
 _IDLE_SPINS = 5
+#: Set by :func:`on_interrupt`, the lab's SIGINT handler.
+_interrupted = threading.Event()
+
+
+def on_interrupt(signum, frame) -> None:
+    """Handle SIGINT as Python does (KeyboardInterrupt), and note that it came.
+
+    A KeyboardInterrupt raised while rclpy's EventsExecutor calls a Python callback comes
+    out of ``spin_once`` as pybind11's RuntimeError "Unable to convert call argument";
+    :func:`_interruptible` turns that back into the interrupt it was.
+    """
+    _interrupted.set()
+    raise KeyboardInterrupt
+
+
+@contextlib.contextmanager
+def _interruptible() -> Iterator[None]:
+    """Spin an EventsExecutor: a RuntimeError after SIGINT is the KeyboardInterrupt."""
+    try:
+        yield
+    except RuntimeError:
+        if _interrupted.is_set():
+            raise KeyboardInterrupt from None
+        raise
 
 
 class Progress:
@@ -120,7 +146,8 @@ class Monitor:
         idle = 0 if forget_queued else _IDLE_SPINS
         while idle < _IDLE_SPINS:  # a spin may also handle an internal event: a few idle
             handled = self._handled
-            self.executor.spin_once(timeout_sec=0.01)
+            with _interruptible():
+                self.executor.spin_once(timeout_sec=0.01)
             idle = idle + 1 if self._handled == handled else 0
         self.first_stamp, self.first_active_stamp = None, None
         self.last_stamp, self.samples = 0.0, 0
@@ -171,16 +198,19 @@ class Monitor:
         """
         deadline = time.monotonic() + timeout
         handled = self._handled
-        self.executor.spin_once(timeout_sec=timeout)
-        while self._handled != handled and time.monotonic() < deadline:
-            handled = self._handled
-            self.executor.spin_once(timeout_sec=0.0)
+        with _interruptible():
+            self.executor.spin_once(timeout_sec=timeout)
+            while self._handled != handled and time.monotonic() < deadline:
+                handled = self._handled
+                self.executor.spin_once(timeout_sec=0.0)
 
     def call_trigger(self, service: str, *, timeout: float = 60.0) -> tuple[bool, str]:
         """Call a std_srvs/Trigger service; return (success, message)."""
         client = self.node.create_client(Trigger, service)
         try:
-            response = call_service(self.executor, client, Trigger.Request(), timeout=timeout)
+            with _interruptible():
+                response = call_service(self.executor, client, Trigger.Request(),
+                                        timeout=timeout)
         except TimeoutError as error:
             raise LabError(str(error)) from None
         finally:
