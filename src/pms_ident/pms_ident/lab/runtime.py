@@ -141,7 +141,10 @@ class Monitor:
         queued: a stopping driver lets every reader catch up, so this reader may hold up to
         the writer's history (2 s) of the last stage's samples, and taken as the new
         stage's they would end it at once. Not while a driver runs: its samples keep
-        coming.
+        coming. Then (the experiment begins now) the experiment time restarts, but the
+        first applied voltage is kept (:attr:`active_elapsed`): a closed-loop step starts
+        with its controller, on a realtime rig before this restart, and may be over by now
+        (at exactly 0 V on an ideal plant, where the lab waited for a voltage for ever).
         """
         idle = 0 if forget_queued else _IDLE_SPINS
         while idle < _IDLE_SPINS:  # a spin may also handle an internal event: a few idle
@@ -149,7 +152,9 @@ class Monitor:
             with _interruptible():
                 self.executor.spin_once(timeout_sec=0.01)
             idle = idle + 1 if self._handled == handled else 0
-        self.first_stamp, self.first_active_stamp = None, None
+        self.first_stamp = None
+        if forget_queued:
+            self.first_active_stamp = None
         self.last_stamp, self.samples = 0.0, 0
         self.driver_commands = 0
 
