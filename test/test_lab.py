@@ -271,9 +271,7 @@ def test_interrupted_lab_stops_every_process(tmp_path, running):
 def test_lab_runs_against_the_serial_bridge_emulator(tmp_path):
     """The same lab on the serial backend (realtime), the bridge emulated on a pty.
 
-    On a busy machine: a process spins on one of the two cores meanwhile. (With the lab's
-    monitor held off, it once fell behind the 500 Hz samples for good and never saw a step
-    end: the lab hung.)
+    On a busy machine: a process spins on one of the two cores meanwhile.
     """
     env = {**os.environ, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
     emulator = Emulator(tmp_path)
