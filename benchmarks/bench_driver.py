@@ -8,7 +8,8 @@ Prints, each as the median of ``--runs`` runs:
 - the same for the lab's closed loop: the driver and the velocity controller, with the
   recorder too, and with an experiment driving the controller's setpoint as well (the
   driver's own ``rate_hz_achieved`` from /diagnostics, median over the run, so the probe
-  adds no joint_states reader);
+  adds no joint_states reader); then the driver and the controller (and the recorder)
+  composed in one process, ``ros2 run pms_ident rig``;
 - realtime tick jitter at 500 Hz and 1 kHz from the joint_states stamps (p50/p99/max of
   |interval - period|) and the driver's overrun count;
 - the same at 1 kHz while another process floods voltage_command at up to 50 k/s, and the
@@ -39,6 +40,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -229,7 +231,6 @@ def lockstep_system_rate(domain, seconds, *, recorder, experiment=False):
     At 1 kHz; the experiment drives the controller's setpoint (:data:`SETPOINT_SINE`), as in
     the lab's closed-loop sinusoids.
     """
-    from diagnostic_msgs.msg import DiagnosticArray
     from pms_driver.processes import executable_path, ros_arguments
     driver = _driver(domain, {'time_mode': 'lockstep', 'preset': 'ideal', 'rate_hz': 1000.0,
                               'lockstep_subscribers': 1 + recorder + experiment})
@@ -253,20 +254,7 @@ def lockstep_system_rate(domain, seconds, *, recorder, experiment=False):
                  *ros_arguments(parameters={'output': f'{directory}/bag', **topics})],
                 env=_env(domain), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         try:
-            rclpy, context, node, executor = _probe(domain, 'events')
-            rates = []
-
-            def on_diagnostics(msg):
-                values = {kv.key: kv.value for kv in msg.status[0].values}
-                if int(values.get('samples', '0')) > 1000:  # started, and 1 s in
-                    rates.append(float(values['rate_hz_achieved']))
-
-            node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 10)
-            while len(rates) < seconds:
-                executor.spin_once(timeout_sec=1.0)
-            node.destroy_node()
-            rclpy.shutdown(context=context)
-            return statistics.median(rates[1:])
+            return _achieved_rate(domain, seconds)
         finally:
             for process in nodes:
                 _stop(process)
@@ -480,8 +468,59 @@ def flood_report(args):
           f'{overruns(flooded) / overruns(hogged):.2f}')
 
 
+def composed_rate(domain, seconds, *, recorder):
+    """Lockstep steps per second of driver + velocity controller (+ recorder) as one ``rig``.
+
+    The same nodes and parameters as :func:`lockstep_system_rate`, composed in one process
+    (``ros2 run pms_ident rig``).
+    """
+    import yaml
+    from pms_driver.processes import executable_path, ros_arguments
+    with tempfile.TemporaryDirectory() as directory:
+        nodes = {'pms_driver': {'time_mode': 'lockstep', 'preset': 'ideal', 'rate_hz': 1000.0,
+                                'lockstep_subscribers': 1 + recorder},
+                 'velocity_controller': {'sample_period': 0.001, 'setpoint': 20.0,
+                                         **LOCKSTEP_PRIORITY}}
+        if recorder:
+            nodes['recorder'] = {'output': f'{directory}/bag'}
+        params = Path(directory, 'rig.yaml')
+        params.write_text(yaml.safe_dump({name: {'ros__parameters': values}
+                                          for name, values in nodes.items()}))
+        names = ['driver', 'velocity_controller'] + ['recorder'] * recorder
+        rig = subprocess.Popen(
+            [str(executable_path('pms_ident', 'rig')), *names,
+             *ros_arguments(parameter_files=[params])],
+            env=_env(domain), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            return _achieved_rate(domain, seconds)
+        finally:
+            _stop(rig)
+
+
+def _achieved_rate(domain, seconds):
+    """Return the median of the driver's rate_hz_achieved over ``seconds`` diagnostics."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    rclpy, context, node, executor = _probe(domain, 'events')
+    rates = []
+
+    def on_diagnostics(msg):
+        values = {kv.key: kv.value for kv in msg.status[0].values}
+        if int(values.get('samples', '0')) > 1000:  # started, and 1 s in
+            rates.append(float(values['rate_hz_achieved']))
+
+    node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 10)
+    while len(rates) < seconds:
+        executor.spin_once(timeout_sec=1.0)
+    node.destroy_node()
+    rclpy.shutdown(context=context)
+    return statistics.median(rates[1:])
+
+
 def lockstep_report(args, floor):
-    """Print lockstep RTF of driver + controller (+ recorder, + experiment), ratio to ``floor``."""
+    """Print lockstep RTF of driver + controller (+ recorder, + experiment), ratio to ``floor``.
+
+    Then the same nodes composed in one process (``rig``).
+    """
     for recorder, experiment in ((False, False), (True, False), (True, True)):
         rate = statistics.median(lockstep_system_rate(args.domain, args.lockstep_seconds,
                                                       recorder=recorder, experiment=experiment)
@@ -490,6 +529,13 @@ def lockstep_report(args, floor):
         print(f'lockstep 1 kHz driver + velocity controller{parts}: {rate:.0f} steps/s = '
               f'real-time factor {rate / 1000:.2f}; ratio to the EventsExecutor floor '
               f'{rate / floor:.2f} (median of {args.runs} runs)')
+    for recorder in (False, True):
+        rate = statistics.median(composed_rate(args.domain, args.lockstep_seconds,
+                                               recorder=recorder) for _ in range(args.runs))
+        parts = ' + recorder' * recorder
+        print(f'lockstep 1 kHz driver + velocity controller{parts} composed in one process '
+              f'(rig): {rate:.0f} steps/s = real-time factor {rate / 1000:.2f}; ratio to the '
+              f'EventsExecutor floor {rate / floor:.2f} (median of {args.runs} runs)')
 
 
 def latency_report(args):

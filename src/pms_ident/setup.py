@@ -31,6 +31,7 @@ setup(
             'identify = pms_ident.identify_cli:main',
             'lab = pms_ident.lab.main:main',
             'live = pms_ident.live_node:main',
+            'rig = pms_ident.rig:main',
         ],
     },
 )

@@ -42,7 +42,7 @@ from pms_driver.scheduling import raise_priority
 __all__ = ['Param', 'LOOP_PRIORITY', 'take_loop_priority', 'ParameterBinding', 'StartupError',
            'UsageError', 'MessageInfoCallback', 'call_service', 'default_to_local_discovery',
            'FAST_HEARTBEAT_PROFILE', 'default_to_fast_heartbeat', 'parameter_files',
-           'check_parameter_file', 'run_node']
+           'check_parameter_file', 'run_node', 'run_nodes']
 
 #: Exit code of a node whose command line or parameter file is unusable (as argparse's).
 USAGE_EXIT = 2
@@ -389,10 +389,28 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None, *,
         The node's exit code, 0 after Ctrl-C, 2 for an unusable command line or parameter
         file, or 1 when it could not start (the reason is printed on one line).
     """
+    return run_nodes([factory], args, events_executor=events_executor)
+
+
+def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = None, *,
+              events_executor: bool = True) -> int:
+    """Run several nodes composed in one process and one executor, as :func:`run_node` one.
+
+    Each is still a node of its own (its name, parameters, topics), built in the order
+    given, ``on_run()`` in that order, ``on_exit()`` in reverse (so a driver built first
+    stops last, after the nodes that read it). The process ends when one node sets its
+    ``exit_code`` (an experiment that is done), on Ctrl-C or shutdown. Every
+    ``--params-file`` needs an entry for one of the nodes at least.
+
+    Returns
+    -------
+    int
+        The first non-zero exit code of a node, else 0; 2 and 1 as :func:`run_node`.
+    """
     argv = list(sys.argv if args is None else args)
     discovery = default_to_local_discovery()
     heartbeat = default_to_fast_heartbeat()
-    node = None
+    nodes: list[Node] = []
     code = 0
     try:
         files = {path: check_parameter_file(path) for path in parameter_files(argv)}
@@ -403,41 +421,52 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None, *,
         stop = threading.Event()
         for signum in (signal.SIGINT, signal.SIGTERM):
             signal.signal(signum, lambda *_: stop.set())
-        node = factory()
-        node.get_logger().info(discovery)
-        if heartbeat is not None:
-            node.get_logger().info(heartbeat)
-        name = node.get_fully_qualified_name()
+        for factory in factories:
+            nodes.append(factory())
+            nodes[-1].get_logger().info(discovery)
+            if heartbeat is not None:
+                nodes[-1].get_logger().info(heartbeat)
+        names = [node.get_fully_qualified_name() for node in nodes]
         for path, data in files.items():
-            if not any(_key_matches(key, name) for key in data):
-                raise UsageError(f'--params-file {path}: no entry for node {name} (its keys: '
-                                 f'{", ".join(map(str, data))}; use "{name}:" or "/**:")')
+            if not any(_key_matches(key, name) for key in data for name in names):
+                raise UsageError(f'--params-file {path}: no entry for node {", ".join(names)} '
+                                 f'(its keys: {", ".join(map(str, data))}; use '
+                                 f'"{names[0]}:" or "/**:")')
         if events_executor:
             from rclpy.experimental import EventsExecutor
             executor = EventsExecutor()
         else:
             executor = rclpy.executors.SingleThreadedExecutor()
-        executor.add_node(node)
-        on_run = getattr(node, 'on_run', None)
-        if on_run is not None:
-            on_run()
-        while not stop.is_set() and rclpy.ok() and getattr(node, 'exit_code', None) is None:
+        for node in nodes:
+            executor.add_node(node)
+        for node in nodes:
+            on_run = getattr(node, 'on_run', None)
+            if on_run is not None:
+                on_run()
+        while not stop.is_set() and rclpy.ok() and all(
+                getattr(node, 'exit_code', None) is None for node in nodes):
             executor.spin_once(timeout_sec=0.1)
-        code = getattr(node, 'exit_code', None) or 0
+        code = _exit_code(nodes)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except StartupError as error:
         print(f'error: {error}', file=sys.stderr, flush=True)
         code = USAGE_EXIT if isinstance(error, UsageError) else 1
     finally:
-        if node is not None:
+        for node in reversed(nodes):
             on_exit = getattr(node, 'on_exit', None)
             if on_exit is not None:
                 on_exit()  # may fail the exit (a recorder that cannot close its bag)
-            code = code or getattr(node, 'exit_code', None) or 0
+        code = code or _exit_code(nodes)
+        for node in reversed(nodes):
             node.destroy_node()
         rclpy.try_shutdown()
     return code
+
+
+def _exit_code(nodes: Sequence[Node]) -> int:
+    """Return the first non-zero ``exit_code`` of ``nodes``, else 0."""
+    return next((code for node in nodes if (code := getattr(node, 'exit_code', None))), 0)
 
 
 def call_service(executor: Executor, client: Client, request: Any, *,
