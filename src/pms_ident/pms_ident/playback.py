@@ -8,8 +8,9 @@ resume and change rate without a jump in bag time (like rosbag2's ``TimeControll
 ``dt`` after the first one goes out ``dt / rate`` after it, so the recorded spacing is
 kept; the first goes out as soon as :meth:`Playback.run` has read it. A message that is late
 (the sink was slow) goes out at once; none is skipped. The ``/clock`` it reports is the bag
-time: at a fixed wall-clock rate (``clock_rate_hz``, also while paused, frozen), and/or
-just before each message with that message's log time.
+time: at a fixed wall-clock rate (``clock_rate_hz``, also while paused, frozen; a late tick
+never past the log time of the message still to come), and/or just before each message
+with that message's log time.
 
 The bag is read ahead by another thread (:func:`read_ahead`, handing messages over in
 batches), so parsing a chunk does not hold the schedule up; a message is waited for by a
@@ -527,7 +528,8 @@ class Playback:
             while not self._stopped:
                 now = self._timeline.now_ns()
                 if self._clock_period_ns and now >= self._next_tick_ns:
-                    self._sink.publish_clock(self._clock.bag_time(now))
+                    # a late wake-up must not put the clock past the message still to come
+                    self._sink.publish_clock(min(self._clock.bag_time(now), bag_ns))
                     self._next_tick_ns += self._clock_period_ns
                     if self._next_tick_ns <= now:  # late: skip the missed ticks, no burst
                         self._next_tick_ns = now + self._clock_period_ns

@@ -118,6 +118,35 @@ def test_periodic_clock_reports_the_bag_time_at_its_wall_clock_rate():
     assert [v for _, v in sink.clocks] == [T0 + 2 * t for t in times]
 
 
+class LateTimeline(FakeTimeline):
+    """Monotonic time whose every wait wakes ``late_ns`` after its deadline."""
+
+    def __init__(self, late_ns):
+        super().__init__()
+        self.late_ns = late_ns
+
+    def wait(self, condition, timeout_ns):
+        super().wait(condition, timeout_ns)
+        self.now += self.late_ns
+
+
+def test_a_late_clock_tick_never_runs_ahead_of_the_message_still_to_come():
+    # ticks due with the messages (200 Hz at rate 2: 10 ms of bag each), every wake-up
+    # 0.3 ms late: the tick's bag time would be 0.6 ms past a message not yet published
+    messages = bag([0.0, 10.0, 20.0, 30.0])
+    playback, sink = play(messages, timeline=LateTimeline(300_000), rate=2.0,
+                          clock_rate_hz=200.0)
+    playback.run()
+    order = [(kind, value if kind == 'clock' else value.log_time_ns)
+             for _, kind, value in sink.events]
+    for index, (kind, bag_ns) in enumerate(order):
+        if kind == 'clock':
+            upcoming = [ns for k, ns in order[index:] if k == 'message']
+            assert not upcoming or bag_ns <= upcoming[0]
+    assert max(v for _, v in sink.clocks) <= messages[-1].log_time_ns
+    assert [v for _, v in sink.clocks] == sorted(v for _, v in sink.clocks)
+
+
 def test_start_paused_waits_for_resume_and_the_clock_stands_still_meanwhile():
     timeline = FakeTimeline()
     messages = bag([0.0, 3.0])
