@@ -180,6 +180,14 @@ def ping_pong(domain, executor_kind, count):
 REALTIME_OVERRIDES = {}
 
 
+#: The answering nodes at normal priority, as the lab runs them in lockstep
+#: (:meth:`pms_ident.lab.options.LabOptions.loop_parameters`).
+LOCKSTEP_PRIORITY = {'realtime_priority': 0}
+#: The lockstep closed loop's driver (its joint_states readers to be added) and controller.
+LOCKSTEP_DRIVER = {'time_mode': 'lockstep', 'preset': 'ideal', 'rate_hz': 1000.0}
+LOCKSTEP_CONTROLLER = {'sample_period': 0.001, 'setpoint': 20.0, **LOCKSTEP_PRIORITY}
+
+
 def _driver(domain, params):
     from pms_driver.processes import executable_path, ros_arguments
     return subprocess.Popen([str(executable_path('pms_driver', 'driver')),
@@ -192,7 +200,7 @@ def lockstep_rate(domain, count):
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64
     from pms_driver import interface
-    driver = _driver(domain, {'time_mode': 'lockstep', 'preset': 'ideal', 'rate_hz': 1000.0})
+    driver = _driver(domain, LOCKSTEP_DRIVER)
     try:
         rclpy, context, node, executor = _probe(domain, 'events')
         pub = node.create_publisher(Float64, interface.VOLTAGE_COMMAND, interface.COMMAND_QOS)
@@ -214,9 +222,6 @@ def lockstep_rate(domain, count):
         _stop(driver)
 
 
-#: The answering nodes at normal priority, as the lab runs them in lockstep
-#: (:meth:`pms_ident.lab.options.LabOptions.loop_parameters`).
-LOCKSTEP_PRIORITY = {'realtime_priority': 0}
 #: The lab's setpoint sinusoid on the velocity controller (Q13), long enough for a run.
 SETPOINT_SINE = {'target': 'velocity_setpoint', 'target_readers': 2, 'sequence': ['sine'],
                  'initial_rest': 0.0, 'final_rest': 0.0, 'sine.amplitude': 10.0,
@@ -232,12 +237,11 @@ def lockstep_system_rate(domain, seconds, *, recorder, experiment=False):
     the lab's closed-loop sinusoids.
     """
     from pms_driver.processes import executable_path, ros_arguments
-    driver = _driver(domain, {'time_mode': 'lockstep', 'preset': 'ideal', 'rate_hz': 1000.0,
+    driver = _driver(domain, {**LOCKSTEP_DRIVER,
                               'lockstep_subscribers': 1 + recorder + experiment})
     nodes = [subprocess.Popen(
         [str(executable_path('pms_controllers', 'velocity_controller')),
-         *ros_arguments(parameters={'sample_period': 0.001, 'setpoint': 20.0,
-                                    **LOCKSTEP_PRIORITY})],
+         *ros_arguments(parameters=LOCKSTEP_CONTROLLER)],
         env=_env(domain), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
     if experiment:
         nodes.append(subprocess.Popen(
@@ -477,10 +481,8 @@ def composed_rate(domain, seconds, *, recorder):
     import yaml
     from pms_driver.processes import executable_path, ros_arguments
     with tempfile.TemporaryDirectory() as directory:
-        nodes = {'pms_driver': {'time_mode': 'lockstep', 'preset': 'ideal', 'rate_hz': 1000.0,
-                                'lockstep_subscribers': 1 + recorder},
-                 'velocity_controller': {'sample_period': 0.001, 'setpoint': 20.0,
-                                         **LOCKSTEP_PRIORITY}}
+        nodes = {'pms_driver': {**LOCKSTEP_DRIVER, 'lockstep_subscribers': 1 + recorder},
+                 'velocity_controller': LOCKSTEP_CONTROLLER}
         if recorder:
             nodes['recorder'] = {'output': f'{directory}/bag'}
         params = Path(directory, 'rig.yaml')

@@ -33,7 +33,7 @@ def rig_parameters(tmp_path, name):
     return path, bag
 
 
-def record(launch, ros_node, processes):
+def record(ros_node, processes):
     """Wait for SAMPLES lockstep samples, then stop ``processes`` (all must exit 0)."""
     listener = Listener(ros_node, qos=RECORDING_QOS)
     listener.wait_for(SAMPLES + 100)
@@ -45,14 +45,14 @@ def test_composed_nodes_record_what_separate_processes_record(launch, ros_node, 
     params, composed_bag = rig_parameters(tmp_path, 'composed')
     rig = launch('pms_ident', 'rig', args=['driver', 'velocity_controller', 'recorder'],
                  param_files=[params])
-    record(launch, ros_node, [rig])
+    record(ros_node, [rig])
     assert 'closed' in rig.log_path.read_text()  # the recorder closed its bag on Ctrl-C
 
     params, separate_bag = rig_parameters(tmp_path, 'separate')
     recorder = launch('pms_ident', 'recorder', param_files=[params])
     controller = launch('pms_controllers', 'velocity_controller', param_files=[params])
     driver = launch('pms_driver', 'driver', param_files=[params])
-    record(launch, ros_node, [driver, controller, recorder])
+    record(ros_node, [driver, controller, recorder])
 
     composed, separate = (read_joint_states(bag, topic='/joint_states')
                           for bag in (composed_bag, separate_bag))
