@@ -22,8 +22,10 @@ SAMPLES = 600
 def rig_parameters(tmp_path, name):
     """Write one parameter file for the three nodes; return it and the bag's path."""
     bag = tmp_path / f'{name}_bag'
+    # the driver waits for the controller, the recorder and the test's listener: with 2 it
+    # could start on the controller and the listener, before the recorder matched
     nodes = {'pms_driver': {'time_mode': 'lockstep', 'rate_hz': 1000.0,
-                            'lockstep_subscribers': 2},
+                            'lockstep_subscribers': 3},
              'velocity_controller': {'sample_period': 0.001, 'setpoint': 50.0, 'p': 0.006,
                                      'i': 0.58, 'realtime_priority': 0},
              'recorder': {'output': str(bag)}}
@@ -37,6 +39,7 @@ def record(ros_node, processes):
     """Wait for SAMPLES lockstep samples, then stop ``processes`` (all must exit 0)."""
     listener = Listener(ros_node, qos=RECORDING_QOS)
     listener.wait_for(SAMPLES + 100)
+    listener.close()  # not a reader of the next run's driver
     for process in processes:
         assert process.stop() == 0, process.log_path.read_text()[-2000:]
 
