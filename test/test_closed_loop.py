@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray
 from std_srvs.srv import SetBool
 
@@ -409,6 +410,64 @@ def test_a_disabled_driver_does_not_wind_the_controller_up(design, launch, ros_n
     print(f'\nafter 1 s disabled: overshoot {again["Overshoot"]:.2f} % (spec '
           f'{pi["max_overshoot"]} %), first command {data[on, 3]:.3f} V')
     assert again['Overshoot'] < pi['max_overshoot']
+
+
+#: A velocity sine (Q13's shape, faster, so that a setpoint one sample off shows): 2 cycles
+#: of 60 rad/s (0.21 s) about 1000 rpm, from the first sample.
+STAMPED_SINE = {'sequence': ['sine'], 'initial_rest': 0.0, 'final_rest': 0.0,
+                'sine.amplitude': 30.0, 'sine.offset': VELOCITY_STEP,
+                'sine.start_frequency': 60.0, 'sine.stop_frequency': 60.0,
+                'sine.per_decade': 1, 'sine.settle_cycles': 0, 'sine.measured_cycles': 2,
+                'sine.min_settle_time': 0.0, 'sine.min_measured_time': 0.0, 'sine.rest': 0.0}
+
+
+def stamped_sine_run(design, launch, ros_node, *, samples):
+    """Run STAMPED_SINE through the experiment's stamped setpoint.
+
+    Returns the samples, the ~/state rows and the stamped setpoints the experiment
+    published (stamp ns -> r rad/s).
+    """
+    directory, _ = design
+    setpoints = TopicRecorder(
+        ros_node, JointState, interface.STAMPED_SETPOINTS[interface.VELOCITY_SETPOINT][0],
+        RECORDING_QOS, convert=lambda msg: interface.read_stamped_setpoint(msg, 'velocity'))
+    # the driver waits for the controller, the experiment and this test's listener
+    run = LoopRun(launch, ros_node, 'velocity_controller', params={},
+                  param_files=[gains_file(directory, 'velocity')],
+                  driver={'lockstep_subscribers': 3})
+    experiment = launch('pms_ident', 'experiment', params={
+        'target': interface.VELOCITY_SETPOINT, 'stamped_target': True, 'target_readers': 2,
+        **STAMPED_SINE})
+    try:
+        data, rows = run.collect(samples)
+        ros_node.spin_until(lambda: sum(value is not None for _, value in setpoints.values)
+                            >= samples, message=f'{samples} stamped setpoints')
+    finally:
+        run.stop()
+        experiment.stop()
+        setpoints.close()
+    return data, rows, {stamp: value for stamp, value in setpoints.values if value is not None}
+
+
+def test_a_stamped_sine_setpoint_repeats_exactly_in_lockstep(design, launch, ros_node):
+    """The experiment's setpoint answering sample k acts at sample k+1, in every run.
+
+    On the Float64 topic the controller takes the answer to sample k before or after its
+    own answer to k, as the two processes happen to run (Q13's sine repeated only to ~10 %
+    of its rms error); stamped, the controller pairs it with its next sample.
+    """
+    samples = 200  # within the program's 210
+    runs = [stamped_sine_run(design, launch, ros_node, samples=samples) for _ in range(2)]
+    for data, rows, answers in runs:
+        stamps_ns = np.round(data[:, 0] * 1e9).astype(np.int64)
+        assert stamps_ns[0] == 0 and answers[0] == VELOCITY_STEP  # sin(0): the offset
+        # the first sample before any answer, at the setpoint parameter; then one behind
+        expected = [0.0] + [answers[int(stamp)] for stamp in stamps_ns[:-1]]
+        assert rows[:, COLUMN['setpoint']].tolist() == expected
+        assert np.ptp(expected[1:]) > 1.9 * STAMPED_SINE['sine.amplitude']  # a sine ran
+    (first, first_rows, _), (second, second_rows, _) = runs
+    assert np.array_equal(first, second)
+    assert np.array_equal(first_rows, second_rows, equal_nan=True)  # nan: measurement_rate
 
 
 # ---- realtime: the sim backend and the serial bridge (emulator on a pty) -----------------

@@ -76,6 +76,18 @@ transient-local reader does not match the volatile writers the contract's COMMAN
 ``ros2 topic pub`` by default) creates, and would silently receive nothing; a controller
 that starts late starts from its ``setpoint`` parameter instead.
 
+Stamped setpoints (lockstep runs that repeat): a source that answers every sample, as the
+experiment node with ``stamped_target`` does, publishes on ``velocity_setpoint_stamped`` /
+``position_setpoint_stamped`` (sensor_msgs/JointState, ``name: [pms_motor]``, r in
+``velocity`` / ``position`` [rad/s or rad], stamped with the sample it answers). The
+setpoint answering sample k acts from the next sample on, as a command does, and once the
+source has shown itself (its link probe, a message without a value) the controller answers
+a sample only when the source's answer to the sample before it has arrived, until the
+source leaves (:mod:`pms_controllers.stamped_setpoints`). So the answer to the sine's
+sample k never races the controller's answer to it: every lockstep run is the same. It is
+meant for lockstep: a source that probes and then does not answer holds a realtime loop
+(the driver's watchdog then drives 0 V).
+
 Parameters
 ----------
 Every field of :class:`~pms_controllers.pid.PidGains` under its own name (``p``, ``i``,
@@ -138,6 +150,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension, MultiArrayLayout
 
 from pms_controllers.pid import ANTIWINDUP_STRATEGIES, GapLimits, Pid, PidGains, PidState
+from pms_controllers.stamped_setpoints import StampedSetpoints
 from pms_driver import interface
 from pms_driver.node_tools import LOOP_PRIORITY, Param, ParameterBinding, take_loop_priority
 
@@ -149,6 +162,8 @@ GAIN_PARAMETERS = tuple(field.name for field in dataclasses.fields(PidGains))
 
 #: Wall time between copies of a topic setpoint into the ``setpoint`` parameter [s].
 SETPOINT_SYNC_PERIOD = 0.1
+#: Wall time between looks whether a stamped setpoint source is still there [s].
+_SOURCE_POLL = 0.01
 
 #: Meaning of ``~/state`` ``data[k]`` (see the module docstring for units).
 STATE_FIELDS = ('stamp', 'setpoint', 'measurement', 'error', 'p_term', 'i_term', 'd_term',
@@ -299,8 +314,15 @@ class ControllerNode(Node):
                                  interface.LATEST_SAMPLE_QOS)
         self.create_subscription(Float64, self.loop.setpoint_topic, self._on_setpoint,
                                  interface.COMMAND_QOS)
-        self.create_timer(SETPOINT_SYNC_PERIOD, self._sync_setpoint,
-                          clock=Clock(clock_type=ClockType.STEADY_TIME))
+        stamped_topic, self._stamped_field = interface.STAMPED_SETPOINTS[
+            self.loop.setpoint_topic]
+        self._stamped = StampedSetpoints()
+        self._held_sample: Optional[JointState] = None  # waits for its stamped setpoint
+        self._stamped_sub = self.create_subscription(
+            JointState, stamped_topic, self._on_stamped_setpoint, interface.COMMAND_QOS)
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(SETPOINT_SYNC_PERIOD, self._sync_setpoint, clock=steady)
+        self.create_timer(_SOURCE_POLL, self._check_stamped_source, clock=steady)
         gains = self._pid.gains
         self.get_logger().info(
             f'{self.loop.node_name} up: p {gains.p:g}, i {gains.i:g}, d {gains.d:g}, '
@@ -323,6 +345,11 @@ class ControllerNode(Node):
     def setpoint(self) -> float:
         """The active setpoint [rad/s or rad]."""
         return self._setpoint
+
+    @property
+    def follows_stamped_setpoints(self) -> bool:
+        """Whether samples wait for a stamped setpoint source's answers."""
+        return self._stamped.following
 
     @property
     def refused_samples(self) -> int:
@@ -364,9 +391,40 @@ class ControllerNode(Node):
             self.get_logger().warning(f'refused {self.loop.setpoint_topic}: {reason}',
                                       throttle_duration_sec=1.0)
             return
-        self._setpoint = msg.data
-        if msg.data != self._params['setpoint']:
-            self._unsynced_setpoint = msg.data
+        self._use_setpoint(msg.data)
+
+    def _use_setpoint(self, value: float) -> None:
+        self._setpoint = value
+        if value != self._params['setpoint']:
+            self._unsynced_setpoint = value
+
+    def _on_stamped_setpoint(self, msg: JointState) -> None:
+        stamp_ns, value = interface.read_stamped_setpoint(msg, self._stamped_field)
+        if value is None:
+            self._stamped.probe()
+        else:
+            reason = self._setpoint_param.check(value)
+            if reason is not None:
+                self.get_logger().warning(
+                    f'refused {self._stamped_sub.topic_name}: {reason}',
+                    throttle_duration_sec=1.0)
+                value = None
+            self._stamped.add(stamp_ns, value)
+        self._answer_held_sample()
+
+    def _check_stamped_source(self) -> None:
+        """Stop waiting for a stamped setpoint source that has gone."""
+        if self._stamped.following and not self._stamped_sub.get_publisher_count():
+            self._stamped.source_left()
+            self.get_logger().info(f'{self._stamped_sub.topic_name}: the source has gone; '
+                                   'samples are answered at once again')
+            self._answer_held_sample()
+
+    def _answer_held_sample(self) -> None:
+        if self._held_sample is not None and self._stamped.ready(
+                previous_ns=self._last_stamp_ns):
+            msg, self._held_sample = self._held_sample, None
+            self._answer(msg)
 
     def _sync_setpoint(self) -> None:
         """Copy the topic's setpoint into the ``setpoint`` parameter (so a dump is current)."""
@@ -375,6 +433,12 @@ class ControllerNode(Node):
             self.set_parameters([Parameter('setpoint', value=float(value))])
 
     def _on_sample(self, msg: JointState) -> None:
+        if self._stamped.ready(previous_ns=self._last_stamp_ns):
+            self._answer(msg)
+        else:  # the newest only, as the subscription keeps
+            self._held_sample = msg
+
+    def _answer(self, msg: JointState) -> None:
         sample = interface.read_joint_state(msg)
         if sample is None:
             self._refused += 1
@@ -391,6 +455,9 @@ class ControllerNode(Node):
         if self._enable_pending:
             self._pid.enable(output=effort)
             self._enable_pending = self._zero_pending = False
+        stamped = self._stamped.take(stamp_ns)
+        if stamped is not None:
+            self._use_setpoint(stamped)
         measurement, rate = self.measure(position, velocity)
         output = self._pid.step(self._setpoint, measurement, dt, measurement_rate=rate,
                                 applied=effort)

@@ -3,7 +3,8 @@
 The handout's law u = Kp (r - theta) - Kd w (Figure 5): the measurement is the encoder
 angle theta [rad] and the derivative term uses the tachometer speed w [rad/s] as the rate
 of theta, not a difference quotient of the quantised angle. Subscribes ``joint_states`` and
-``position_setpoint`` (std_msgs/Float64, r [rad]); publishes ``voltage_command`` [V] once
+``position_setpoint`` (std_msgs/Float64, r [rad]; or ``position_setpoint_stamped``,
+sensor_msgs/JointState, paired with the samples); publishes ``voltage_command`` [V] once
 per sample and ``~/state``. Gains in SI: p [V per rad], i [V per rad s], d [V per rad/s].
 Behaviour, parameters and the state layout: :mod:`pms_controllers.controller_node`.
 

@@ -1,8 +1,9 @@
 r"""``ros2 run pms_controllers velocity_controller``: velocity PI(D) on the tachometer speed.
 
-Subscribes ``joint_states`` and ``velocity_setpoint`` (std_msgs/Float64, r [rad/s]);
-publishes ``voltage_command`` [V] once per sample and ``~/state``. Gains in SI: p [V per
-rad/s], i [V per rad], d [V s^2 per rad]. Behaviour, parameters and the state layout:
+Subscribes ``joint_states`` and ``velocity_setpoint`` (std_msgs/Float64, r [rad/s]; or
+``velocity_setpoint_stamped``, sensor_msgs/JointState, paired with the samples); publishes
+``voltage_command`` [V] once per sample and ``~/state``. Gains in SI: p [V per rad/s],
+i [V per rad], d [V s^2 per rad]. Behaviour, parameters and the state layout:
 :mod:`pms_controllers.controller_node`.
 
 Example (gains from the design)::

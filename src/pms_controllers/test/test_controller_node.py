@@ -251,6 +251,39 @@ def test_the_setpoint_parameter_follows_the_topic(make_node):
     assert harness.set(setpoint=20.0)[0].successful and harness.node.setpoint == 20.0
 
 
+def test_a_stamped_setpoint_pairs_with_the_next_sample_and_holds_it_back(make_node):
+    harness = make_node('velocity', setpoint=10.0, **PI)
+    probe = harness.probe
+    stamped = probe.node.create_publisher(
+        JointState, interface.STAMPED_SETPOINTS[interface.VELOCITY_SETPOINT][0],
+        interface.COMMAND_QOS)
+    probe.spin_until(lambda: stamped.get_subscription_count() > 0, message='a match')
+
+    def answer(k, value):
+        stamped.publish(interface.stamped_setpoint_message(
+            value, stamp_ns=k * PERIOD_NS, field='velocity'))
+
+    answer(0, None)  # the source's link probe
+    probe.spin_until(lambda: harness.node.follows_stamped_setpoints, message='the probe')
+    harness.send(0)
+    assert harness.states[-1][COLUMN['setpoint']] == 10.0
+    # sample 1 waits for the answer to sample 0
+    harness.publish(1)
+    probe.executor.spin_once(timeout_sec=0.05)
+    assert len(harness.states) == 1
+    answer(0, 20.0)
+    answer(1, 30.0)  # already there: it must wait for sample 2
+    probe.spin_until(lambda: len(harness.states) == 2, message='the answer to sample 1')
+    assert harness.states[-1][COLUMN['setpoint']] == 20.0
+    harness.send(2)
+    assert harness.states[-1][COLUMN['setpoint']] == 30.0
+    # the source leaves without answering sample 2: sample 3 is answered all the same
+    harness.publish(3)
+    probe.node.destroy_publisher(stamped)
+    probe.spin_until(lambda: len(harness.states) == 4, message='the answer to sample 3')
+    assert harness.states[-1][COLUMN['setpoint']] == 30.0
+
+
 def test_disable_commands_zero_once_then_silent_and_enable_is_bumpless(make_node):
     harness = make_node('velocity', setpoint=50.0, **PI)
     for k in range(10):

@@ -6,7 +6,7 @@ QoS choices
 lockstep handshake must not lose a sample: a reader the machine holds off gets what it
 missed from the writer's history, 2 s at 1 kHz (100 samples lost everything past 0.1 s).
 Best-effort subscribers (plotting tools) are still compatible.
-``COMMAND_QOS`` (voltage_command, setpoints): reliable, keep last 10.
+``COMMAND_QOS`` (voltage_command, setpoints, stamped setpoints): reliable, keep last 10.
 ``LATEST_SAMPLE_QOS`` (joint_states as a controller reads it): reliable, keep last 1. A
 controller must act on the newest sample only: behind in realtime, it skips old samples
 instead of answering a backlog with stale measurements; in lockstep only one sample is
@@ -27,16 +27,21 @@ from sensor_msgs.msg import JointState
 from pms_sim.simulator import Sample
 
 __all__ = ['JOINT_NAME', 'JOINT_STATES', 'VOLTAGE_COMMAND', 'VELOCITY_SETPOINT',
-           'POSITION_SETPOINT', 'DIAGNOSTIC_TASK', 'SAMPLE_QOS', 'LATEST_SAMPLE_QOS',
-           'COMMAND_QOS', 'CLOCK_QOS',
-           'diagnostic_name', 'joint_state_message', 'read_joint_state', 'set_time',
-           'time_message']
+           'POSITION_SETPOINT', 'STAMPED_SETPOINTS', 'DIAGNOSTIC_TASK', 'SAMPLE_QOS',
+           'LATEST_SAMPLE_QOS', 'COMMAND_QOS', 'CLOCK_QOS',
+           'diagnostic_name', 'joint_state_message', 'read_joint_state',
+           'read_stamped_setpoint', 'set_time', 'stamped_setpoint_message', 'time_message']
 
 JOINT_NAME = 'pms_motor'
 JOINT_STATES = 'joint_states'
 VOLTAGE_COMMAND = 'voltage_command'
 VELOCITY_SETPOINT = 'velocity_setpoint'
 POSITION_SETPOINT = 'position_setpoint'
+#: Setpoint topic -> (its stamped topic, the JointState field that carries r). A stamped
+#: setpoint is a sensor_msgs/JointState (``name: [pms_motor]``) stamped with the sample it
+#: answers (:mod:`pms_controllers.stamped_setpoints`); one without a value is a link probe.
+STAMPED_SETPOINTS = {VELOCITY_SETPOINT: ('velocity_setpoint_stamped', 'velocity'),
+                     POSITION_SETPOINT: ('position_setpoint_stamped', 'position')}
 #: the task part of the driver's DiagnosticStatus name (diagnostic_updater's "node: task")
 DIAGNOSTIC_TASK = 'motor'
 
@@ -106,3 +111,27 @@ def read_joint_state(msg: JointState) -> tuple[float, float, float, float] | Non
     except (ValueError, IndexError):
         return None
     return values if all(math.isfinite(v) for v in values) else None
+
+
+def stamped_setpoint_message(value: float | None, *, stamp_ns: int, field: str,
+                             message: JointState | None = None) -> JointState:
+    """Return a stamped setpoint: ``value`` [rad/s or rad] in ``field``, answering ``stamp_ns``.
+
+    ``value`` None makes a link probe (no value). ``message``: one returned before, refilled.
+    """
+    msg = message if message is not None else JointState(name=[JOINT_NAME])
+    set_time(msg.header.stamp, stamp_ns)
+    setattr(msg, field, array.array('d', () if value is None else (value,)))
+    return msg
+
+
+def read_stamped_setpoint(msg: JointState, field: str) -> tuple[int, float | None]:
+    """Return (stamp [ns], r [rad/s or rad], or None for a link probe) of a stamped setpoint."""
+    stamp = msg.header.stamp
+    values = getattr(msg, field)
+    try:
+        index = list(msg.name).index(JOINT_NAME) if msg.name else 0
+    except ValueError:
+        index = len(values)  # another joint's setpoint: no value for this one
+    value = float(values[index]) if index < len(values) else None
+    return stamp.sec * 1_000_000_000 + stamp.nanosec, value

@@ -22,6 +22,13 @@ alone may be the recorder), sends them 0 (the value the program also ends with; 
 0.1 s until acknowledged) and subscribes once every reader has acknowledged it
 (``wait_for_all_acked``), which proves the match.
 
+With ``stamped_target`` (setpoint targets only; for lockstep runs that repeat exactly) the
+program goes to ``<target>_stamped`` instead: sensor_msgs/JointState, ``name: [pms_motor]``,
+the setpoint in ``velocity`` or ``position``, stamped with the sample it answers, which the
+controller pairs with its next sample (:mod:`pms_controllers.stamped_setpoints`). The link
+probe is then a message without a value, and the node answers every sample (with 0 once the
+program is done) until it exits, so that the controller never waits on it.
+
 Ctrl-C / SIGTERM: the running segment gets an end mark with ``completed: false``, 0 is
 published, and the node exits with code 0 after that clean stop, as every node does
 (``ros2 launch`` reports "finished cleanly"; the log says where the program was
@@ -29,7 +36,7 @@ interrupted). :func:`pms_driver.node_tools.run_node` keeps the context valid unt
 
 Parameters (read-only: a program is fixed once it runs): ``program_file`` (a YAML file, see
 :func:`pms_ident.excitation.load_program`; its values become the defaults of the program
-parameters, which ``-p`` still overrides), ``target``, ``target_readers``,
+parameters, which ``-p`` still overrides), ``target``, ``stamped_target``, ``target_readers``,
 ``realtime_priority`` (as a controller's: the program's answers are part of the loop) and
 the program parameters of
 :mod:`pms_ident.excitation` (``sequence``, ``initial_rest``, ``final_rest``, ``step.*``,
@@ -123,12 +130,19 @@ class ExperimentNode(Node):
                 Param('target', interface.VOLTAGE_COMMAND, 'what the program drives: the '
                       'voltage [V], or a controller setpoint [rad/s or rad] (Q13, Q18)',
                       choices=tuple(TARGETS), read_only=True),
+                Param('stamped_target', False, 'publish the setpoint on <target>_stamped '
+                      '(sensor_msgs/JointState stamped with the sample it answers), which the '
+                      'controller pairs with its samples: lockstep runs repeat exactly',
+                      read_only=True),
                 Param('target_readers', 1, 'subscribers of the target to wait for before the '
                       'program starts, e.g. 2 for a controller and a recorder [1]',
                       limits=(1, 100), read_only=True),
                 LOOP_PRIORITY))
             source, target = setup['program_file'], setup['target']
             limit, unit = TARGETS[target]
+            stamped = setup['stamped_target']
+            if stamped and target not in interface.STAMPED_SETPOINTS:
+                raise StartupError(f"stamped_target needs a setpoint target, not '{target}'")
             defaults = load_program(source, limit=limit) if source else Program(limit=limit)
             self._params = ParameterBinding(
                 self, program_params(defaults, unit=unit),
@@ -138,7 +152,14 @@ class ExperimentNode(Node):
             raise StartupError(' '.join(str(error).split())) from None
         self._runner = ProgramRunner(program)
         self._unit = unit
-        self._command_pub = self.create_publisher(Float64, target, interface.COMMAND_QOS)
+        if stamped:
+            topic, self._stamped_field = interface.STAMPED_SETPOINTS[target]
+            self._command_pub = self.create_publisher(JointState, topic, interface.COMMAND_QOS)
+            self._stamped_command = JointState(name=[interface.JOINT_NAME])
+        else:
+            self._stamped_field = None
+            self._command_pub = self.create_publisher(Float64, target, interface.COMMAND_QOS)
+        self._sample_ns = 0  # the stamp of the sample answered last [ns]
         self._marks_pub = self.create_publisher(String, SEGMENTS_TOPIC, SEGMENTS_QOS)
         self._target_readers = setup['target_readers']
         self._priority = setup['realtime_priority']
@@ -157,13 +178,16 @@ class ExperimentNode(Node):
         take_loop_priority(self, self._priority)
 
     def _on_sample(self, msg: JointState) -> None:
-        if self.exit_code is None:
-            self._run(msg)
-
-    def _run(self, msg: JointState) -> None:
-        """Answer ``msg`` with the program's command and publish its marks."""
         stamp = msg.header.stamp
-        step = self._runner.advance((stamp.sec * 1_000_000_000 + stamp.nanosec) * 1e-9)
+        self._sample_ns = stamp.sec * 1_000_000_000 + stamp.nanosec
+        if self.exit_code is None:
+            self._run(self._sample_ns)
+        elif self._stamped_field is not None:  # a stamped source answers until it leaves
+            self._publish_command(0.0)
+
+    def _run(self, stamp_ns: int) -> None:
+        """Answer the sample at ``stamp_ns`` [ns] with the program's command and its marks."""
+        step = self._runner.advance(stamp_ns * 1e-9)
         self._publish_marks(step.marks)
         if step.started is not None:
             self.get_logger().info(
@@ -190,7 +214,7 @@ class ExperimentNode(Node):
             self.get_logger().info(f'waiting for a subscriber of {topic}', once=True)
             return
         if self._zero_sent_at is None or now - self._zero_sent_at > _RESEND_ZERO:
-            self._publish_command(0.0)
+            self._publish_command(0.0 if self._stamped_field is None else None)
             self._zero_sent_at = now
             return
         if not self._command_pub.wait_for_all_acked(Duration(seconds=0)):
@@ -205,8 +229,14 @@ class ExperimentNode(Node):
         for mark in marks:
             self._marks_pub.publish(String(data=encode_mark(mark)))
 
-    def _publish_command(self, value: float) -> None:
-        self._command_pub.publish(Float64(data=value))
+    def _publish_command(self, value: float | None) -> None:
+        """Publish ``value`` on the target; stamped, None is the link probe (no value)."""
+        if self._stamped_field is None:
+            self._command_pub.publish(Float64(data=value))
+        else:
+            self._command_pub.publish(interface.stamped_setpoint_message(
+                value, stamp_ns=self._sample_ns, field=self._stamped_field,
+                message=self._stamped_command))
         self._last_command = value
 
     def on_exit(self) -> None:

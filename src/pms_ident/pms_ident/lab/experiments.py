@@ -25,7 +25,8 @@ VELOCITY_SINE = {'offset': 1000.0 / RPM_PER_RAD_PER_S, 'amplitude': 300.0 / RPM_
 POSITION_STEP = math.pi / 2                  # [rad] (90 degrees)
 POSITION_SINE = {'offset': 0.0, 'amplitude': math.pi / 4, 'frequency': 10.0}  # rad, rad, rad/s
 RECORDED = ['joint_states', 'voltage_command', 'experiment/segments', 'velocity_setpoint',
-            'position_setpoint', '/diagnostics']
+            'position_setpoint', 'velocity_setpoint_stamped', 'position_setpoint_stamped',
+            '/diagnostics']
 
 
 def write_yaml(path: Path, data: Any) -> Path:

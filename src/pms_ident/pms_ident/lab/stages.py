@@ -83,7 +83,9 @@ class ClosedLoopRun:
         if program is not None:
             actors.append(('pms_ident', 'experiment', {'parameters': {
                 'program_file': str(program), 'target': f'{loop}_setpoint',
-                'target_readers': TARGET_READERS, **options.loop_parameters()}}))
+                # paired with the samples in lockstep, so that the sine runs repeat exactly
+                'stamped_target': options.lockstep, 'target_readers': TARGET_READERS,
+                **options.loop_parameters()}}))
         self.duration = duration = _experiment_time(loop=loop, duration=duration,
                                                     program=program)
         self._stack = contextlib.ExitStack()
