@@ -56,3 +56,11 @@ def test_unset_discovery_range_defaults_to_this_machine(ros_env, tmp_path):
                  tmp_path)
     assert result.returncode == 2
     assert 'discovery: this machine only' in result.stderr + result.stdout
+
+
+def test_a_stamped_voltage_program_is_refused(ros_env, tmp_path):
+    # the driver takes std_msgs/Float64 only: only a controller setpoint has a stamped form
+    result = run('pms_ident', 'experiment', ['-p', 'stamped_target:=true'], ros_env, tmp_path)
+    errors = [line for line in result.stderr.splitlines() if line.startswith('error:')]
+    assert result.returncode == 1, result.stderr  # a node that cannot start, not a usage error
+    assert len(errors) == 1 and "needs a setpoint target, not 'voltage_command'" in errors[0]
