@@ -97,8 +97,11 @@ def first_order_scan(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarr
     >>> x.tolist(), products.round(12).tolist()
     ([1.0, 1.5, 1.75], [0.5, 0.25, 0.125])
     """
-    a = np.asarray(a, dtype=float)
-    x = np.array(b, dtype=float)
+    return _scan(np.asarray(a, dtype=float), np.array(b, dtype=float))
+
+
+def _scan(a: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Return :func:`first_order_scan` of float arrays ``a`` and ``x`` (x is overwritten)."""
     if x.size > 1:
         band = np.empty((2, x.size), order='F')  # the band: unit diagonal, then -a
         band[0] = 1.0
@@ -130,14 +133,22 @@ def _prefix_products(a: np.ndarray) -> np.ndarray:
 def _responses(t: np.ndarray, u: np.ndarray, *, k: float, tau: float,
                delay: float) -> tuple[np.ndarray, np.ndarray]:
     """Return the forced response (zero initial state) and the free response to a unit one."""
+    # in place where the arithmetic allows (the same operations in the same order): each
+    # temporary of a one-hour record is 29 MB of fresh pages
     a = np.empty(t.size)
     a[0] = 1.0
-    np.exp(np.diff(t) / -tau, out=a[1:])
+    decays = a[1:]
+    np.subtract(t[1:], t[:-1], out=decays)
+    decays /= -tau
+    np.exp(decays, out=decays)
     b = np.empty(t.size)
     b[0] = 0.0
-    np.multiply(np.subtract(1.0, a[1:], out=b[1:]) * k, u[1:], out=b[1:])
+    inputs = b[1:]
+    np.subtract(1.0, decays, out=inputs)
+    inputs *= k
+    inputs *= u[1:]
     # prefix compositions of x[i] = a[i] x[i-1] + b[i]: x[i] = free[i] x[0] + forced[i]
-    forced, free = first_order_scan(a, b)
+    forced, free = _scan(a, b)
     if delay == 0.0:
         return forced, free
     # the delayed output is the undelayed one at t - delay: find the sample interval
@@ -145,19 +156,32 @@ def _responses(t: np.ndarray, u: np.ndarray, *, k: float, tau: float,
     # before the record (j = 0) the output is the initial state
     shifted = t - delay
     lag = _constant_lag(t, shifted)
-    if lag is not None:  # j = i - lag: slices
-        after = slice(lag + 1, t.size)
-        previous, held_at = slice(0, t.size - lag - 1), slice(1, t.size - lag)
-    else:
+    delayed_forced = np.zeros(t.size)
+    delayed_free = np.ones(t.size)
+    if lag is None:
         j = np.searchsorted(t, shifted, side='left')
         after = np.flatnonzero(j)
         held_at = j[after]
         previous = held_at - 1
-    decay = np.exp(-(shifted[after] - t[previous]) / tau)
-    delayed_forced = np.zeros(t.size)
-    delayed_forced[after] = decay * forced[previous] + (1.0 - decay) * k * u[held_at]
-    delayed_free = np.ones(t.size)
-    delayed_free[after] = decay * free[previous]
+        decay = np.exp(-(shifted[after] - t[previous]) / tau)
+        delayed_forced[after] = decay * forced[previous] + (1.0 - decay) * k * u[held_at]
+        delayed_free[after] = decay * free[previous]
+        return delayed_forced, delayed_free
+    # j = i - lag: slices, so the results are written where they belong, in place;
+    # -(x) / tau is x / -tau exactly
+    size = t.size
+    previous, held_at = slice(0, size - lag - 1), slice(1, size - lag)
+    decay = shifted[lag + 1:]
+    decay -= t[previous]
+    decay /= -tau
+    np.exp(decay, out=decay)
+    after = delayed_forced[lag + 1:]
+    np.multiply(decay, forced[previous], out=after)
+    inputs = np.subtract(1.0, decay)
+    inputs *= k
+    inputs *= u[held_at]
+    after += inputs
+    np.multiply(decay, free[previous], out=delayed_free[lag + 1:])
     return delayed_forced, delayed_free
 
 
@@ -264,10 +288,10 @@ def validate_model(*, model: FirstOrderModel, t: np.ndarray, u: np.ndarray, y: n
         in it.
     """
     t, u, y = check_recording(t=t, u=u, y=y)
-    first = np.searchsorted(t, -np.inf if start is None else start, side='left')
-    stop = np.searchsorted(t, np.inf if end is None else end, side='right')
-    window = slice(int(first), int(stop))
-    t, u, y = check_recording(t=t[window], u=u[window], y=y[window])
+    first = int(np.searchsorted(t, -np.inf if start is None else start, side='left'))
+    stop = int(np.searchsorted(t, np.inf if end is None else end, side='right'))
+    if first > 0 or stop < t.size:  # the whole record is checked already
+        t, u, y = check_recording(t=t[first:stop], u=u[first:stop], y=y[first:stop])
     if input_before is None:
         forced, free = _responses(t, u, k=model.k, tau=model.tau, delay=model.delay)
     else:
@@ -275,7 +299,9 @@ def validate_model(*, model: FirstOrderModel, t: np.ndarray, u: np.ndarray, y: n
             np.concatenate(([t[0] - (t[1] - t[0])], t)), np.concatenate(([input_before], u)),
             k=model.k, tau=model.tau, delay=model.delay))
     initial = float(np.dot(free, y - forced) / np.dot(free, free))
-    y_hat = forced + free * initial
+    y_hat = free
+    y_hat *= initial
+    y_hat += forced
     return ValidationResult(
         model=model, experiment=experiment, t=t, u=u, y=y, y_hat=y_hat, initial=initial,
         fit_percent=nrmse_fit(y=y, y_hat=y_hat),
