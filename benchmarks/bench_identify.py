@@ -8,7 +8,8 @@ runs), then times in the same run:
   segment detection from u, step, frequency and whole-record methods, validation),
   figures off, with the time of each stage (decode, segmentation, step fits, frequency
   fit, whole-record fit, validation: the pipeline's calls of these functions, timed by
-  wrapping them here), and identify without the whole-record fit;
+  wrapping them here; the wall time they cover, as the validations run two at a time),
+  and identify without the whole-record fit;
 - ``output_error``: the whole-record fit alone on the decoded 3.6 M samples (fitted on the
   first 300 000, then refined on all; see :mod:`pms_ident.identification.output_error`);
 - the floor: ``rosbags`` AnyReader merely deserialising the same messages one by one.
@@ -16,22 +17,23 @@ runs), then times in the same run:
 Run: ``.venv/bin/python benchmarks/bench_identify.py [--minutes 60] [--repeat 3]``.
 
 Figures on the team's 2-core VM (shared with other engineers' loads, so ``--repeat 3``:
-the fastest of three runs of each part), the code at a21ae20 and after issue 18's
-identification work, back to back in one session:
+the fastest of three runs of each part): the code at a21ae20 and after issue 18's first
+identification work, back to back in one session; then (a later session, same command)
+with the validations simulating in place and two at a time:
 
-=================================== =========== =========
-part                                 a21ae20     now
-=================================== =========== =========
-decode                               2.14 s      0.47 s
-segmentation                         2.06 s      1.24 s
-step fits                            0.77 s      0.70 s
-frequency fit                        0.48 s      0.39 s
-validation                           2.88 s      0.94 s
-identify without the whole-record    8.4 s       3.8 s
-rosbags deserialise (the floor)      34.4 s      34.3 s
-ratio to the floor                   0.25        0.11
-whole-record fit alone               11.1 s      7.0 s
-=================================== =========== =========
+=================================== =========== ========= ===========
+part                                 a21ae20     ded56cb   now
+=================================== =========== ========= ===========
+decode                               2.14 s      0.47 s    0.36 s
+segmentation                         2.06 s      1.24 s    1.24 s
+step fits                            0.77 s      0.70 s    0.67 s
+frequency fit                        0.48 s      0.39 s    0.38 s
+validation                           2.88 s      0.94 s    0.65 s
+identify without the whole-record    8.4 s       3.8 s     3.3 s
+rosbags deserialise (the floor)      34.4 s      34.3 s    33.3 s
+ratio to the floor                   0.25        0.11      0.099
+whole-record fit alone               11.1 s      7.0 s     7.0 s
+=================================== =========== ========= ===========
 """
 
 import argparse
@@ -78,32 +80,42 @@ STAGES = {'segmentation': 'find_segments', 'step fits': 'identify_steps',
           'validation': 'validate_model'}
 
 
-def _timed(function, totals, stage):
+def _timed(function, intervals, stage):
     @functools.wraps(function)
     def timed(*args, **kwargs):
         start = time.perf_counter()
         try:
             return function(*args, **kwargs)
         finally:
-            totals[stage] = totals.get(stage, 0.0) + time.perf_counter() - start
+            intervals.setdefault(stage, []).append((start, time.perf_counter()))
     return timed
+
+
+def _wall(intervals):
+    """Return the time [s] covered by (start, end) intervals (the validations overlap)."""
+    covered, reached = 0.0, -math.inf
+    for start, end in sorted(intervals):
+        covered += max(0.0, end - max(start, reached))
+        reached = max(reached, end)
+    return covered
 
 
 def time_identify(path: Path) -> tuple[float, dict, str]:
     """Return the time of read + identify [s], of each stage [s], and the summary."""
-    totals = {}
+    intervals = {}
     originals = {name: getattr(pipeline, name) for name in STAGES.values()}
     for stage, name in STAGES.items():
-        setattr(pipeline, name, _timed(originals[name], totals, stage))
+        setattr(pipeline, name, _timed(originals[name], intervals, stage))
     try:
         start = time.perf_counter()
         recording = read_recording(str(path))
-        totals['decode'] = time.perf_counter() - start
+        totals = {'decode': time.perf_counter() - start}
         result = pipeline.identify([recording], validation_amplitude=2.5)
         elapsed = time.perf_counter() - start
     finally:
         for name, original in originals.items():
             setattr(pipeline, name, original)
+    totals.update((stage, _wall(spans)) for stage, spans in intervals.items())
     return elapsed, totals, result.summary()
 
 
@@ -152,8 +164,8 @@ def main():
     for stage in ('decode', *STAGES):
         print(f'  {stage}: {stages.get(stage, 0.0):.2f} s')
     rest = identify_s - stages.get('whole-record fit', 0.0)
-    print(f'identify without the whole-record fit: {rest:.1f} s; ratio to rosbags-deserialise '
-          f'{rest / rosbags_s:.2f} (goal <= 0.10)')
+    print(f'identify without the whole-record fit: {rest:.2f} s; ratio to rosbags-deserialise '
+          f'{rest / rosbags_s:.3f} (goal <= 0.10)')
     print(f'output_error fit of the whole record alone: {whole_s:.1f} s ({fitted}; goal < 30 s);'
           f' ratio to rosbags-deserialise {whole_s / rosbags_s:.2f}')
     print(f'rosbags deserialise only: {rosbags_s:.1f} s for {decoded} messages')

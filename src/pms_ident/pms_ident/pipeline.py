@@ -35,6 +35,7 @@ integer stamps and a bag reader give bit-identical inputs.
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import math
 from pathlib import Path
@@ -360,15 +361,15 @@ def identify(recordings: Sequence[Recording], *, validation_amplitude: float = 2
     if held_out is None:
         validation_error = (f'no step of {validation_amplitude:g} V to hold out'
                             if validation_amplitude else 'validation amplitude is 0')
-    methods = []
-    for method in METHODS:
-        model, validation, record = models[method], None, None
+
+    def validate(method: str) -> tuple[MethodResult, str]:
+        model, validation, record, error_text = models[method], None, None, ''
         if model is not None and held_out is not None:
             try:
                 validation = validate_model(model=model, t=t, u=u, y=y, start=holdout[0],
                                             end=holdout[1], experiment=_label(held_out))
             except IdentificationError as error:
-                validation_error = str(error)
+                error_text = str(error)
             else:
                 model = dataclasses.replace(model, fit={**model.fit, 'validation': {
                     'experiment': validation.experiment,
@@ -378,8 +379,15 @@ def identify(recordings: Sequence[Recording], *, validation_amplitude: float = 2
                                     input_before=input_before)
             model = dataclasses.replace(model, fit={**model.fit, 'record_validation': {
                 'fit_percent': record.fit_percent, 'rmse': record.rmse}})
-        methods.append(MethodResult(method=method, model=model, error=errors[method],
-                                    validation=validation, record=record))
+        return MethodResult(method=method, model=model, error=errors[method],
+                            validation=validation, record=record), error_text
+
+    # two at a time: each simulates the whole record in numpy loops, which release the GIL
+    with concurrent.futures.ThreadPoolExecutor(max_workers=2) as pool:
+        validated = list(pool.map(validate, METHODS))
+    methods = [method for method, _ in validated]
+    validation_error = next((text for _, text in reversed(validated) if text),
+                            validation_error)
     recommended, recommendation = _recommend(methods, held_out)
     return PipelineResult(t=t, u=u, y=y, segments=segments, held_out=held_out,
                           validation_error=validation_error, steps=steps,
