@@ -223,7 +223,8 @@ def lockstep_rate(domain, count):
 
 
 #: The lab's setpoint sinusoid on the velocity controller (Q13), long enough for a run.
-SETPOINT_SINE = {'target': 'velocity_setpoint', 'target_readers': 2, 'sequence': ['sine'],
+SETPOINT_SINE = {'target': 'velocity_setpoint', 'stamped_target': True, 'target_readers': 2,
+                 'sequence': ['sine'],
                  'initial_rest': 0.0, 'final_rest': 0.0, 'sine.amplitude': 10.0,
                  'sine.offset': 20.0, 'sine.start_frequency': 10.0, 'sine.stop_frequency': 10.0,
                  'sine.per_decade': 1, 'sine.settle_cycles': 0, 'sine.measured_cycles': 500,
@@ -234,7 +235,8 @@ def lockstep_system_rate(domain, seconds, *, recorder, experiment=False):
     """Lockstep steps per second of driver + velocity controller (+ recorder, + experiment).
 
     At 1 kHz; the experiment drives the controller's setpoint (:data:`SETPOINT_SINE`), as in
-    the lab's closed-loop sinusoids.
+    the lab's closed-loop sinusoids: stamped, so the controller answers each sample once the
+    experiment's answer to the one before it has arrived.
     """
     from pms_driver.processes import executable_path, ros_arguments
     driver = _driver(domain, {**LOCKSTEP_DRIVER,
@@ -252,7 +254,7 @@ def lockstep_system_rate(domain, seconds, *, recorder, experiment=False):
         if recorder:
             # with the experiment, what the lab records (its setpoints too)
             topics = {'topics': ['joint_states', 'voltage_command', 'experiment/segments',
-                                 'velocity_setpoint']} if experiment else {}
+                                 'velocity_setpoint_stamped']} if experiment else {}
             nodes.append(subprocess.Popen(
                 [str(executable_path('pms_ident', 'recorder')),
                  *ros_arguments(parameters={'output': f'{directory}/bag', **topics})],
