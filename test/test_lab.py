@@ -216,16 +216,13 @@ def _numbers(tree, path=''):
         yield path, tree
 
 
-#: results of the setpoint programs (Q13 and Q18 sinusoids): in lockstep the experiment's
-#: setpoint for a sample races the controller's answer to it, so they vary in the third digit
-RACING = ('/Q13/sine/', '/Q18/kd_sine/')
-
-
 def test_results_do_not_depend_on_how_many_experiments_run_at_once(quick_lab, tmp_path):
     """The quick lab again, its closed-loop experiments one at a time: the same numbers.
 
     The fixture's ran three at once, each on a domain of its own; lockstep makes every
-    number but the setpoint programs' comparisons repeat to 1e-9.
+    number repeat to 1e-9, the setpoint programs' (Q13 and Q18 sinusoids) too: their
+    setpoints are stamped, so the controller pairs each with its next sample instead of
+    racing the experiment for it.
     """
     process, output, report = quick_lab
     assert process.returncode == 0, output
@@ -238,8 +235,8 @@ def test_results_do_not_depend_on_how_many_experiments_run_at_once(quick_lab, tm
     first = dict(_numbers(json.loads((report / 'results.json').read_text())))
     repeated = dict(_numbers(json.loads((tmp_path / 'report' / 'results.json').read_text())))
     assert first.keys() == repeated.keys()
-    compared = [key for key, value in first.items()
-                if isinstance(value, (int, float)) and not key.startswith(RACING)]
+    compared = [key for key, value in first.items() if isinstance(value, (int, float))]
+    assert any(key.startswith('/Q13/sine/') for key in compared)
     assert len(compared) > 400
     differ = {key: (first[key], repeated[key]) for key in compared
               if repeated[key] != pytest.approx(first[key], rel=1e-9, abs=1e-12, nan_ok=True)}
