@@ -8,8 +8,9 @@ runs), then times in the same run:
   segment detection from u, step, frequency and whole-record methods, validation),
   figures off, with the time of each stage (decode, segmentation, step fits, frequency
   fit, whole-record fit, validation: the pipeline's calls of these functions, timed by
-  wrapping them here; the wall time they cover, as the validations run two at a time),
-  and identify without the whole-record fit;
+  wrapping them here; the wall time they cover, as the validations run in two threads
+  beside the fits, and how much of it lies within the whole-record fit's), and identify
+  without the whole-record fit;
 - ``output_error``: the whole-record fit alone on the decoded 3.6 M samples (fitted on the
   first 300 000, then refined on all; see :mod:`pms_ident.identification.output_error`);
 - the floor: ``rosbags`` AnyReader merely deserialising the same messages one by one.
@@ -116,6 +117,10 @@ def time_identify(path: Path) -> tuple[float, dict, str]:
         for name, original in originals.items():
             setattr(pipeline, name, original)
     totals.update((stage, _wall(spans)) for stage, spans in intervals.items())
+    # validation time hidden in the whole-record fit's: the covered time of both minus each
+    totals['validation beside the whole-record fit'] = (
+        totals.get('validation', 0.0) + totals.get('whole-record fit', 0.0)
+        - _wall(intervals.get('validation', []) + intervals.get('whole-record fit', [])))
     return elapsed, totals, result.summary()
 
 
@@ -161,7 +166,7 @@ def main():
     if repeat > 1:
         print(f'fastest of {repeat} runs each')
     print(f'identify: {identify_s:.1f} s  ({summary[:160]}...)')
-    for stage in ('decode', *STAGES):
+    for stage in ('decode', *STAGES, 'validation beside the whole-record fit'):
         print(f'  {stage}: {stages.get(stage, 0.0):.2f} s')
     rest = identify_s - stages.get('whole-record fit', 0.0)
     print(f'identify without the whole-record fit: {rest:.2f} s; ratio to rosbags-deserialise '

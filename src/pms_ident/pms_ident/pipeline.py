@@ -324,67 +324,82 @@ def identify(recordings: Sequence[Recording], *, validation_amplitude: float = 2
     if validation_amplitude:
         held_out = next((s for s in segments if _is_held_out(s, validation_amplitude)), None)
     identify_on = [s for s in segments if not _is_held_out(s, validation_amplitude)]
-    steps, step_error = None, detection_error
-    try:
-        if not detection_error:
-            steps = identify_steps(t=t, u=u, y=y, segments=identify_on)
-    except IdentificationError as error:
-        step_error = str(error)
-        if held_out is not None and not any(s.kind == 'step' for s in identify_on):
-            step_error += (f' (the {validation_amplitude:g} V steps are held out for '
-                           'validation; set the validation amplitude to 0 to use them)')
-    frequency, frequency_error = None, detection_error
-    try:
-        if not detection_error:
-            frequency = identify_frequency(t=t, u=u, y=y, segments=identify_on,
-                                           fit_delay=True)
-    except IdentificationError as error:
-        frequency_error = str(error)
-    whole, whole_error = None, ''
-    holdout = (_window(held_out, segments) if held_out is not None
-               else (float(t[int((1.0 - HOLDOUT_FRACTION) * (t.size - 1))]), float(t[-1])))
-    try:
-        whole = fit_output_error(t=t, u=u, y=y, holdout=holdout, input_before=input_before)
-    except IdentificationError as error:
-        whole_error = str(error)
-    if steps is None and frequency is None and whole is None:
-        raise IdentificationError(f'not identified: whole-record fit: {whole_error}; step '
-                                  f'method: {step_error}; frequency method: {frequency_error}')
-    models = {
-        'step': steps.model(experiment=experiment) if steps else None,
-        'step_nonlinear': steps.model(nonlinear=True, experiment=experiment) if steps else None,
-        'frequency': frequency.model(experiment=experiment) if frequency else None,
-        'output_error': whole.model(experiment=experiment) if whole else None}
-    errors = {'step': step_error, 'step_nonlinear': step_error, 'frequency': frequency_error,
-              'output_error': whole_error}
     validation_error = ''
     if held_out is None:
         validation_error = (f'no step of {validation_amplitude:g} V to hold out'
                             if validation_amplitude else 'validation amplitude is 0')
+    holdout = (_window(held_out, segments) if held_out is not None
+               else (float(t[int((1.0 - HOLDOUT_FRACTION) * (t.size - 1))]), float(t[-1])))
 
-    def validate(method: str) -> tuple[MethodResult, str]:
-        model, validation, record, error_text = models[method], None, None, ''
-        if model is not None and held_out is not None:
+    def validate(method: str, model: FirstOrderModel, error: str) -> tuple[MethodResult, str]:
+        """Validate one method's model on the held-out step and the whole record."""
+        validation, error_text = None, ''
+        if held_out is not None:
             try:
                 validation = validate_model(model=model, t=t, u=u, y=y, start=holdout[0],
                                             end=holdout[1], experiment=_label(held_out))
-            except IdentificationError as error:
-                error_text = str(error)
+            except IdentificationError as failure:
+                error_text = str(failure)
             else:
                 model = dataclasses.replace(model, fit={**model.fit, 'validation': {
                     'experiment': validation.experiment,
                     'fit_percent': validation.fit_percent, 'rmse': validation.rmse}})
-        if model is not None:
-            record = validate_model(model=model, t=t, u=u, y=y, experiment='whole record',
-                                    input_before=input_before)
-            model = dataclasses.replace(model, fit={**model.fit, 'record_validation': {
-                'fit_percent': record.fit_percent, 'rmse': record.rmse}})
-        return MethodResult(method=method, model=model, error=errors[method],
-                            validation=validation, record=record), error_text
+        record = validate_model(model=model, t=t, u=u, y=y, experiment='whole record',
+                                input_before=input_before)
+        model = dataclasses.replace(model, fit={**model.fit, 'record_validation': {
+            'fit_percent': record.fit_percent, 'rmse': record.rmse}})
+        return MethodResult(method=method, model=model, error=error, validation=validation,
+                            record=record), error_text
 
-    # two at a time: each simulates the whole record in numpy loops, which release the GIL
+    # each validation simulates the whole record in numpy loops, which release the GIL: in
+    # two worker threads, the step models' run beside the frequency fit (Python-bound), the
+    # frequency and whole-record models' together after the whole-record fit
+    validations: dict[str, concurrent.futures.Future] = {}
     with concurrent.futures.ThreadPoolExecutor(max_workers=2) as pool:
-        validated = list(pool.map(validate, METHODS))
+        steps, step_error = None, detection_error
+        try:
+            if not detection_error:
+                steps = identify_steps(t=t, u=u, y=y, segments=identify_on)
+        except IdentificationError as error:
+            step_error = str(error)
+            if held_out is not None and not any(s.kind == 'step' for s in identify_on):
+                step_error += (f' (the {validation_amplitude:g} V steps are held out for '
+                               'validation; set the validation amplitude to 0 to use them)')
+        if steps is not None:
+            for method, nonlinear in (('step', False), ('step_nonlinear', True)):
+                validations[method] = pool.submit(
+                    validate, method, steps.model(nonlinear=nonlinear, experiment=experiment),
+                    step_error)
+        frequency, frequency_error = None, detection_error
+        try:
+            if not detection_error:
+                frequency = identify_frequency(t=t, u=u, y=y, segments=identify_on,
+                                               fit_delay=True)
+        except IdentificationError as error:
+            frequency_error = str(error)
+        # the whole-record fit runs alone, so that its time (a profile's, a benchmark's)
+        # is its own
+        concurrent.futures.wait(validations.values())
+        whole, whole_error = None, ''
+        try:
+            whole = fit_output_error(t=t, u=u, y=y, holdout=holdout, input_before=input_before)
+        except IdentificationError as error:
+            whole_error = str(error)
+        if steps is None and frequency is None and whole is None:
+            raise IdentificationError(
+                f'not identified: whole-record fit: {whole_error}; step method: {step_error}; '
+                f'frequency method: {frequency_error}')
+        for method, fit, error in (('frequency', frequency, frequency_error),
+                                   ('output_error', whole, whole_error)):
+            if fit is not None:
+                validations[method] = pool.submit(
+                    validate, method, fit.model(experiment=experiment), error)
+        errors = {'step': step_error, 'step_nonlinear': step_error,
+                  'frequency': frequency_error, 'output_error': whole_error}
+        validated = [validations[method].result() if method in validations else
+                     (MethodResult(method=method, model=None, error=errors[method],
+                                   validation=None, record=None), '')
+                     for method in METHODS]
     methods = [method for method, _ in validated]
     validation_error = next((text for _, text in reversed(validated) if text),
                             validation_error)
