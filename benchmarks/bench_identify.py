@@ -20,20 +20,22 @@ Run: ``.venv/bin/python benchmarks/bench_identify.py [--minutes 60] [--repeat 3]
 Figures on the team's 2-core VM (shared with other engineers' loads, so ``--repeat 3``:
 the fastest of three runs of each part): the code at a21ae20 and after issue 18's first
 identification work, back to back in one session; then (a later session, same command)
-with the validations simulating in place and two at a time:
+with the validations simulating in place, in two threads, the step models' beside the
+frequency fit (the stages' times overlap there: validation 0.87 s of wall time, none of
+it within the whole-record fit's):
 
 =================================== =========== ========= ===========
 part                                 a21ae20     ded56cb   now
 =================================== =========== ========= ===========
 decode                               2.14 s      0.47 s    0.36 s
-segmentation                         2.06 s      1.24 s    1.24 s
-step fits                            0.77 s      0.70 s    0.67 s
-frequency fit                        0.48 s      0.39 s    0.38 s
-validation                           2.88 s      0.94 s    0.65 s
-identify without the whole-record    8.4 s       3.8 s     3.3 s
-rosbags deserialise (the floor)      34.4 s      34.3 s    33.3 s
+segmentation                         2.06 s      1.24 s    1.26 s
+step fits                            0.77 s      0.70 s    0.66 s
+frequency fit                        0.48 s      0.39 s    0.60 s
+validation                           2.88 s      0.94 s    0.87 s
+identify without the whole-record    8.4 s       3.8 s     3.23 s
+rosbags deserialise (the floor)      34.4 s      34.3 s    32.7 s
 ratio to the floor                   0.25        0.11      0.099
-whole-record fit alone               11.1 s      7.0 s     7.0 s
+whole-record fit alone               11.1 s      7.0 s     6.9 s
 =================================== =========== ========= ===========
 """
 
