@@ -22,7 +22,6 @@ import shutil
 import socket
 import struct
 import subprocess
-import time
 from pathlib import Path
 
 import pytest
@@ -66,6 +65,10 @@ def rig(launch, ros_node):
                                            'rate_hz': 1000.0})
     port = free_port()
     live = launch('pms_ident', 'live', params={'port': port})
+    # it logs this once its server listens (a client that connects earlier is refused:
+    # the JavaScript one does not retry, and a slow start-up failed it)
+    ros_node.spin_until(lambda: f'serving ws://127.0.0.1:{port}' in live.log_path.read_text(),
+                        timeout=60.0, message='the live view to listen')
     yield f'ws://127.0.0.1:{port}'
     assert live.poll() is None, live.log_path.read_text()
 
@@ -127,18 +130,11 @@ class Session:
         self.removed = set()
 
     @classmethod
-    async def open(cls, url, *, timeout=30.0):
-        """Connect, retrying while the server is not listening yet."""
+    async def open(cls, url):
+        """Connect (the ``rig`` fixture yields once the server listens)."""
         import websockets
-        deadline = time.monotonic() + timeout
-        while True:
-            try:
-                return cls(await websockets.connect(url, subprotocols=[SUBPROTOCOL],
-                                                    compression=None))
-            except OSError:
-                if time.monotonic() > deadline:
-                    raise
-                await asyncio.sleep(0.1)  # nothing to await: the port is not open yet
+        return cls(await websockets.connect(url, subprotocols=[SUBPROTOCOL],
+                                            compression=None))
 
     async def receive(self):
         """Return the next message; record advertisements and status messages."""
