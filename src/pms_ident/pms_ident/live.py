@@ -6,7 +6,8 @@ The live node (:mod:`pms_ident.live_node`) serves the rig's topics to Foxglove o
 Foxglove WebSocket protocol; this module decides what it serves:
 
 - :func:`rig_topics` names the topics of one rig (its namespace): the samples, commands,
-  setpoints, the controllers' ``~/state``, the experiment's segment marks, and
+  setpoints (plain and stamped, as the lab's lockstep sinusoids send them), the
+  controllers' ``~/state``, the experiment's segment marks, and
   ``/diagnostics`` (absolute: the driver publishes it outside the namespace).
 - :func:`plan_channels` compares the ROS graph with the channels open now: a topic gets a
   channel once it has publishers of one type, and loses it when they are gone.
@@ -29,6 +30,7 @@ __all__ = ['RIG_TOPICS', 'RIG_NODES', 'LiveError', 'ChannelPlan', 'GapCounter', 
 
 #: The rig's topics, relative to its namespace (SPEC section 3); absolute names stay as they are.
 RIG_TOPICS = ('joint_states', 'voltage_command', 'velocity_setpoint', 'position_setpoint',
+              'velocity_setpoint_stamped', 'position_setpoint_stamped',
               'velocity_controller/state', 'position_controller/state', SEGMENTS_TOPIC,
               '/diagnostics')
 #: The nodes whose parameters the Parameters panel shows, relative to the rig's namespace.

@@ -15,6 +15,7 @@ def test_rig_topics_are_in_the_namespace_except_absolute_ones(namespace):
     topics = rig_topics(namespace)
     assert topics[0] == f'{prefix}/joint_states'
     assert f'{prefix}/velocity_controller/state' in topics
+    assert f'{prefix}/velocity_setpoint_stamped' in topics  # the lab's lockstep sinusoids
     assert f'{prefix}/experiment/segments' in topics
     assert '/diagnostics' in topics
     assert len(set(topics)) == len(topics)
