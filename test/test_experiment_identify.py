@@ -231,7 +231,7 @@ def test_identification_through_the_serial_bridge_finds_the_emulated_motor(
     """Experiment and identifier in realtime against the serial backend at 500 Hz.
 
     The bridge emulated on a pty with the ideal plant: every method finds k within 2 % of
-    Table 1, the step methods its dominant time constant within 2 % (log-slope) and 3 %
+    Table 1, the step methods its dominant time constant within 2 % (log-slope) and 4 %
     (least squares with a delay; the fitted delays take the electrical pole and the
     realtime latency).
     """
@@ -265,8 +265,10 @@ def test_identification_through_the_serial_bridge_finds_the_emulated_motor(
         assert model.k == pytest.approx(K_TABLE_1, rel=0.02), method
     assert found['step'].tau == pytest.approx(TAU_DOMINANT, rel=0.02)
     # the fitted delay and tau of step_nonlinear share the realtime latency between them:
-    # 10.18-10.40 ms seen over 8 runs on our 2-core machine, so within 3 %
-    assert found['step_nonlinear'].tau == pytest.approx(TAU_DOMINANT, rel=0.03)
+    # 10.18-10.40 ms seen over 8 runs on our 2-core machine, and 10.48 ms (delay 1.44 ms) on
+    # a day when its realtime commands came late 2-6 % of the time (bench_driver), so
+    # within 4 %
+    assert found['step_nonlinear'].tau == pytest.approx(TAU_DOMINANT, rel=0.04)
     # the Bode fit's tau varies more in realtime (10.16-10.41 ms seen): the lockstep range
     assert TAU_RANGE[0] < found['frequency'].tau < TAU_RANGE[1]
 
