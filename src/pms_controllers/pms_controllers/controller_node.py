@@ -352,6 +352,11 @@ class ControllerNode(Node):
         return self._stamped.following
 
     @property
+    def awaits_stamped_setpoint(self) -> bool:
+        """Whether a sample is held until the stamped answer to the one before it arrives."""
+        return self._held_sample is not None
+
+    @property
     def refused_samples(self) -> int:
         """Samples refused so far (duplicate, out of order, no finite reading) [1]."""
         return self._refused

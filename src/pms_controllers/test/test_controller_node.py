@@ -269,7 +269,7 @@ def test_a_stamped_setpoint_pairs_with_the_next_sample_and_holds_it_back(make_no
     assert harness.states[-1][COLUMN['setpoint']] == 10.0
     # sample 1 waits for the answer to sample 0
     harness.publish(1)
-    probe.executor.spin_once(timeout_sec=0.05)
+    probe.spin_until(lambda: harness.node.awaits_stamped_setpoint, message='sample 1 held')
     assert len(harness.states) == 1
     answer(0, 20.0)
     answer(1, 30.0)  # already there: it must wait for sample 2
